@@ -1,0 +1,1 @@
+"""workers: the stages photo -> result, the worker process, the benchmark."""

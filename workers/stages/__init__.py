@@ -1,0 +1,1 @@
+"""Pipeline stages run by workers (decode, detect, pose, retrieve, fit)."""
