@@ -1,0 +1,121 @@
+"""One long-lived pyrender renderer per process (headless EGL).
+
+pyrender pitfalls handled here: a pyrender.Mesh binds to the context of the renderer that first
+drew it, and deleting a renderer breaks the others in the process — so there is exactly one
+OffscreenRenderer, resized as needed, and its meshes are kept by model key.
+
+Camera convention in: OpenCV K (pixel (0, 0) = centre of the top-left pixel) and
+T_cam_from_canon (OpenCV camera). Out: rgb (H, W, 3) uint8 and depth (H, W) float32 metres
+(0 = background).
+"""
+from __future__ import annotations
+
+import os
+import threading
+from dataclasses import dataclass
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+import numpy as np  # noqa: E402
+
+RENDERER_VERSION = "pyrender-egl-1"
+
+
+@dataclass(frozen=True)
+class Light:
+    """Directional light in camera coordinates (OpenCV), plus ambient level."""
+
+    direction_cam: tuple[float, float, float] = (0.0, 0.3, 1.0)  # headlight, slightly from above
+    intensity: float = 3.0
+    color: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    ambient: float = 0.35
+
+
+HEADLIGHT = Light()
+
+
+def k_matrix(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+    return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+
+class Renderer:
+    def __init__(self) -> None:
+        import pyrender
+
+        self._pyrender = pyrender
+        self._renderer = None
+        self._meshes: dict[str, list] = {}
+        self._lock = threading.Lock()
+
+    def _ensure(self, width: int, height: int):
+        if self._renderer is None:
+            self._renderer = self._pyrender.OffscreenRenderer(width, height)
+        elif (self._renderer.viewport_width, self._renderer.viewport_height) != (width, height):
+            self._renderer.viewport_width = width
+            self._renderer.viewport_height = height
+        return self._renderer
+
+    def has_model(self, key: str) -> bool:
+        return key in self._meshes
+
+    def add_model(self, key: str, parts) -> None:
+        """Register trimesh parts (canonical frame) under `key`; no-op when already present."""
+        if key not in self._meshes:
+            self._meshes[key] = [self._pyrender.Mesh.from_trimesh(p, smooth=False) for p in parts]
+
+    def drop_model(self, key: str) -> None:
+        self._meshes.pop(key, None)
+
+    def render(
+        self,
+        key: str,
+        T_cam_from_canon: np.ndarray,
+        K: np.ndarray,
+        width: int,
+        height: int,
+        color: bool = True,
+        light: Light = HEADLIGHT,
+        znear: float = 0.01,
+        zfar: float = 1000.0,
+    ) -> tuple[np.ndarray | None, np.ndarray]:
+        pr = self._pyrender
+        with self._lock:
+            renderer = self._ensure(width, height)
+            scene = pr.Scene(bg_color=[0, 0, 0, 0], ambient_light=[light.ambient] * 3)
+            for mesh in self._meshes[key]:
+                scene.add(mesh)
+            # pyrender's IntrinsicsCamera measures cx, cy in GL pixel units (pixel centres at +0.5).
+            cam = pr.IntrinsicsCamera(K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5, znear=znear, zfar=zfar)
+            flip = np.diag([1.0, -1.0, -1.0, 1.0])
+            cam_pose = np.linalg.inv(T_cam_from_canon) @ flip  # T_canon_from_camGL
+            scene.add(cam, pose=cam_pose)
+            if color:
+                d = np.asarray(light.direction_cam, float)
+                d = d / np.linalg.norm(d)
+                # DirectionalLight shines along its node's -z; build a GL frame whose -z is `d` (cv coords).
+                from cad_store.frames import rotation_between
+
+                R_light_cv = rotation_between(np.array([0.0, 0.0, 1.0]), d)  # cv: z forward
+                light_pose_cam_gl = np.eye(4)
+                light_pose_cam_gl[:3, :3] = flip[:3, :3] @ R_light_cv @ flip[:3, :3]
+                scene.add(
+                    pr.DirectionalLight(color=np.asarray(light.color), intensity=light.intensity),
+                    pose=cam_pose @ light_pose_cam_gl,
+                )
+                rgb, depth = renderer.render(scene)
+                return np.ascontiguousarray(rgb[..., :3]), depth.astype(np.float32)
+            depth = renderer.render(scene, flags=pr.RenderFlags.DEPTH_ONLY)
+            return None, depth.astype(np.float32)
+
+
+_RENDERER: Renderer | None = None
+_RENDERER_LOCK = threading.Lock()
+
+
+def get_renderer() -> Renderer:
+    """The process-wide renderer (created on first use)."""
+    global _RENDERER
+    with _RENDERER_LOCK:
+        if _RENDERER is None:
+            _RENDERER = Renderer()
+        return _RENDERER

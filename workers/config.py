@@ -1,0 +1,37 @@
+"""Every threshold of the pipeline, in one versioned object (reported in model_versions)."""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+import hashlib
+import json
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    # pose (rotation search over cached silhouettes)
+    coarse_inplane_step: float = 15.0  # degrees; query silhouettes rotated over the full circle
+    inplane_range: float = 180.0  # search |inplane| <= this (photos are mostly upright; 180 = all)
+    fine_inplane_step: float = 2.5  # refinement around each top hypothesis
+    refine_top: int = 12  # (model, view) pairs refined in in-plane
+    min_silhouette_iou: float = 0.45  # below: not a catalog object -> objects: []
+    category_margin: float = 0.04  # other categories within this IoU of the best are also retrieved
+    # retrieve (SM-AT / SM-NI)
+    hypotheses: int = 3  # distinct chosen views whose neighbours are searched
+    neighbour_radius: int = 1
+    ratio_test: float = 0.85
+    ransac_threshold_frac: float = 0.033  # of the crop side: 20 px at DELF's ~600 px
+    ransac_iters: int = 500
+    min_inliers: int = 4
+    # fit
+    f_grid: tuple[float, float, float] = (50.0, 1480.0, 20.0)  # paper: f in {50, 70, ..., 1480} (crop px)
+    tz_grid: tuple[float, float, float] = (0.05, 1.95, 0.05)  # paper: unit-size model
+    fit_crop_px: int = 600  # the paper's image size, in which the f grid is expressed
+    f_prior_fov_deg: float = 60.0  # tie-break among equal-IoU (f, tz): closest to this FOV
+    depth_steps: int = 241  # known-K depth search resolution
+
+    def version(self) -> str:
+        blob = json.dumps(asdict(self), sort_keys=True)
+        return "pc-" + hashlib.sha256(blob.encode()).hexdigest()[:10]
+
+
+DEFAULT_CONFIG = PipelineConfig()

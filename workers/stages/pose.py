@@ -1,0 +1,136 @@
+"""Rotation stage: the object's viewpoint (azimuth, elevation bin + in-plane angle).
+
+Until the pose network lands, the estimate is a real search: the object's mask, normalised in a
+rotation-covariant frame (cad_store/views.py), is compared by IoU against the cached silhouettes
+of every view of every candidate model, with the query rotated over in-plane angles. Returns
+ranked hypotheses; the retrieve stage disambiguates them with local features.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cad_store import bins
+from cad_store.cache import RenderCache
+from cad_store.views import SilhouetteQuery
+from workers.config import PipelineConfig
+
+
+@dataclass(frozen=True)
+class RotationHypothesis:
+    cad_id: str
+    category: str
+    view: int  # cached view index (bin-centre azimuth, elevation)
+    inplane: float  # degrees, R_virtual = Rz(inplane) @ view_rotation(a, e, 0)
+    iou: float
+
+    @property
+    def azimuth(self) -> float:
+        return bins.view_angles(self.view)[0]
+
+    @property
+    def elevation(self) -> float:
+        return bins.view_angles(self.view)[1]
+
+
+class SilhouetteIndex:
+    """Stacked silhouettes of a set of models: T (N_models * 288, S*S) float32."""
+
+    def __init__(self, cache: RenderCache, categories: list[str]):
+        self.models = [m for c in categories for m in cache.category_models(c)]
+        self.size = cache.params.sil_size
+        if self.models:
+            self.T = np.concatenate([m.sil for m in self.models]).astype(np.float32)
+        else:
+            self.T = np.zeros((0, self.size * self.size), np.float32)
+        self.area = self.T.sum(axis=1)
+
+    def iou(self, Q: np.ndarray) -> np.ndarray:
+        """Q (A, S*S) query descriptors -> (A, N) soft IoU with every template."""
+        inter = Q @ self.T.T
+        union = Q.sum(axis=1, keepdims=True) + self.area[None, :] - inter
+        return inter / np.maximum(union, 1e-6)
+
+    def split(self, flat: int) -> tuple[int, int]:
+        return flat // bins.N_VIEWS, flat % bins.N_VIEWS
+
+
+_INDEX: dict[tuple, SilhouetteIndex] = {}
+
+
+def silhouette_index(cache: RenderCache, categories: list[str]) -> SilhouetteIndex:
+    """Built once per (cache, category set, loaded models) and reused by every job."""
+    key = (id(cache), tuple(sorted(categories)), tuple(sorted(m.cad_id for c in categories for m in cache.category_models(c))))
+    if key not in _INDEX:
+        _INDEX[key] = SilhouetteIndex(cache, sorted(categories))
+    return _INDEX[key]
+
+
+def estimate_rotation(
+    mask: np.ndarray, cache: RenderCache, categories: list[str], config: PipelineConfig
+) -> list[RotationHypothesis]:
+    """mask (H, W) bool of one object -> hypotheses sorted by silhouette IoU (best first).
+
+    The query is de-rotated by -inplane, so a template matching it at angle i means the object
+    is that view rotated by Rz(i) about the optical axis.
+    """
+    index = silhouette_index(cache, categories)
+    if not index.models or not mask.any():
+        return []
+    step, rng = config.coarse_inplane_step, config.inplane_range
+    coarse = np.arange(-180.0, 180.0, step)
+    coarse = coarse[np.abs(coarse) <= rng + 1e-9]
+    query = SilhouetteQuery(mask, index.size)
+    Q = query.at(-coarse)
+    ious = index.iou(Q)  # (A, N)
+    best_angle = ious.argmax(axis=0)
+    best = ious.max(axis=0)
+    # refine the in-plane angle of the top (model, view) pairs
+    top = np.argsort(-best)[: config.refine_top]
+    fine_offsets = np.arange(-step / 2, step / 2 + 1e-9, config.fine_inplane_step)
+    out: dict[int, RotationHypothesis] = {}
+    for flat in top:
+        angles = coarse[best_angle[flat]] + fine_offsets
+        q = query.at(-angles)
+        scores = _iou_one(q, index, flat)
+        j = int(scores.argmax())
+        mi, view = index.split(int(flat))
+        m = index.models[mi]
+        out[int(flat)] = RotationHypothesis(m.cad_id, m.category, view, _wrap(angles[j]), float(scores[j]))
+    # the rest of the ranking at coarse resolution (cheap, keeps category evidence)
+    rest = np.argsort(-best)[config.refine_top : config.refine_top * 20]
+    for flat in rest:
+        mi, view = index.split(int(flat))
+        m = index.models[mi]
+        out[int(flat)] = RotationHypothesis(m.cad_id, m.category, view, _wrap(coarse[best_angle[flat]]), float(best[flat]))
+    return sorted(out.values(), key=lambda h: -h.iou)
+
+
+def _iou_one(Q: np.ndarray, index: SilhouetteIndex, flat: int) -> np.ndarray:
+    t = index.T[flat]
+    inter = Q @ t
+    return inter / np.maximum(Q.sum(axis=1) + index.area[flat] - inter, 1e-6)
+
+
+def _wrap(angle: float) -> float:
+    return float((angle + 180.0) % 360.0 - 180.0)
+
+
+def distinct_views(hyps: list[RotationHypothesis], k: int, min_bins: int = 2) -> list[RotationHypothesis]:
+    """The k best hypotheses whose views are at least `min_bins` apart (azimuth or elevation)."""
+    chosen: list[RotationHypothesis] = []
+    for h in hyps:
+        ab, eb = bins.view_bins(h.view)
+        far = True
+        for c in chosen:
+            cb, ce = bins.view_bins(c.view)
+            da = min((ab - cb) % bins.AZ_BINS, (cb - ab) % bins.AZ_BINS)
+            if da < min_bins and abs(eb - ce) < min_bins:
+                far = False
+                break
+        if far:
+            chosen.append(h)
+        if len(chosen) == k:
+            break
+    return chosen
