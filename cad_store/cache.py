@@ -37,7 +37,7 @@ class CacheParams:
     crop_size: int = 160  # F: templates and photo crops are matched at F x F
     sil_size: int = 48  # rotation-search silhouette descriptor side
     distance_factor: float = 3.5  # camera distance = factor * bounding radius
-    feature_kind: str = "sift"
+    feature_kind: str = "akaze"  # measured best of sift / akaze / orb_teblid (docs/BENCHMARKS.md)
 
     def key(self) -> str:
         blob = json.dumps(

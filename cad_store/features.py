@@ -2,8 +2,8 @@
 
 Features.xy: (N, 2) float32 pixel coordinates (OpenCV convention) in the image they came from;
 Features.desc: (N, D) uint8 (SIFT stored as rounded uint8; binary descriptors packed).
-DELF (the paper's choice) is not available in OpenCV; `cadpose bench features` measures the
-options below and FEATURE_KIND is the winner.
+DELF (the paper's choice) is not available in OpenCV; docs/BENCHMARKS.md compares the options
+below (AKAZE won: best retrieval and half SIFT's matching time) and CacheParams picks it.
 """
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 FEATURE_KINDS = ("sift", "akaze", "orb_teblid")
+DESCRIPTOR_BYTES = {"sift": 128, "akaze": 61, "orb_teblid": 32}
 FEATURE_VERSION = "1"
 MAX_FEATURES = 400
 
@@ -66,7 +67,7 @@ def extract(gray: np.ndarray, mask: np.ndarray | None = None, kind: str = "sift"
         kps, desc = ex.detectAndCompute(gray, m)
     binary = kind != "sift"
     if desc is None or len(kps) == 0:
-        return _empty(binary, 32 if binary else 128)
+        return _empty(binary, DESCRIPTOR_BYTES[kind])
     xy = np.array([k.pt for k in kps], dtype=np.float32)
     if not binary:
         desc = np.clip(np.rint(desc), 0, 255).astype(np.uint8)

@@ -1,0 +1,221 @@
+"""`cadpose` command line. Heavy packages are imported inside the subcommands that need them."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from app.errors import CadposeError
+
+
+def _settings():
+    from app.settings import get_settings
+
+    return get_settings()
+
+
+def _catalog():
+    from cad_store.catalog import Catalog
+
+    return Catalog.from_settings(_settings())
+
+
+def ensure_ready(jobs: int = 2, quiet: bool = False) -> None:
+    """Seed the default catalog into an empty data dir and build missing cache entries."""
+    from cad_store import default_catalog
+    from cad_store.cache_build import build_missing
+
+    s = _settings()
+    catalog = _catalog()
+    if not catalog.list() and s.seed_default_catalog:
+        if not quiet:
+            print(f"seeding the default catalog into {s.data_dir}", file=sys.stderr)
+        default_catalog.seed(catalog)
+    report = build_missing(catalog, s.cache_dir, jobs=jobs, progress=not quiet)
+    if report.built and not quiet:
+        print(f"render cache: built {report.built} models in {report.seconds:.0f} s", file=sys.stderr)
+    for cad_id, err in report.failed:
+        print(f"render cache: {cad_id} failed: {err}", file=sys.stderr)
+
+
+# -- catalog -------------------------------------------------------------------------------------
+def cmd_catalog(args) -> int:
+    catalog = _catalog()
+    if args.action == "list":
+        for m in catalog.list(category=args.category):
+            ext = "x".join(f"{x:.2f}" for x in m.extents)
+            print(f"{m.cad_id}\t{m.category}\t{m.status.value}\t{ext} m\t{m.faces} faces\t{m.name}")
+    elif args.action == "add":
+        path = Path(args.file)
+        info = catalog.add(path.read_bytes(), path.name, args.category, name=args.name, units=args.units,
+                           scale=args.scale, up_axis=args.up_axis, front_axis=args.front_axis, source=str(path))
+        print(info.model_dump_json(indent=2))
+    elif args.action == "remove":
+        from cad_store.cache import RenderCache
+
+        info = catalog.get(args.cad_id)
+        RenderCache(_settings().cache_dir).path_for(info).unlink(missing_ok=True)
+        catalog.remove(args.cad_id)
+        print(f"removed {args.cad_id}")
+    elif args.action == "seed":
+        from cad_store import default_catalog
+
+        infos = default_catalog.seed(catalog)
+        print(f"{len(infos)} default models in the catalog")
+    return 0
+
+
+def cmd_cache(args) -> int:
+    from cad_store.cache_build import build_missing
+
+    s = _settings()
+    report = build_missing(_catalog(), s.cache_dir, jobs=args.jobs, progress=True)
+    print(json.dumps({"built": report.built, "skipped": report.skipped, "failed": report.failed,
+                      "seconds": round(report.seconds, 1), "bytes_on_disk": report.bytes_on_disk}))
+    return 1 if report.failed else 0
+
+
+# -- estimate ------------------------------------------------------------------------------------
+def _parse_intrinsics(text: str | None):
+    from app.schemas import Intrinsics
+
+    if text is None:
+        return None
+    try:
+        fx, fy, cx, cy = (float(x) for x in text.split(","))
+    except ValueError:
+        raise SystemExit("--intrinsics must be fx,fy,cx,cy") from None
+    return Intrinsics(fx=fx, fy=fy, cx=cx, cy=cy)
+
+
+def cmd_estimate(args) -> int:
+    from app.schemas import EstimateOptions, Scorer
+    from workers.pipeline import Pipeline
+
+    ensure_ready(quiet=args.quiet)
+    data = Path(args.photo).read_bytes()
+    bbox = [float(x) for x in args.bbox.split(",")] if args.bbox else None
+    options = EstimateOptions(intrinsics=_parse_intrinsics(args.intrinsics), category=args.category,
+                              max_objects=args.max_objects, bbox=bbox, scorer=Scorer(args.scorer))
+    pipeline = Pipeline()
+    est = pipeline.estimate_detailed(data, options)
+    print(est.result.model_dump_json(indent=2))
+    if args.overlay:
+        write_overlay(pipeline, data, est, Path(args.overlay))
+        print(f"overlay written to {args.overlay}", file=sys.stderr)
+    return 0
+
+
+def write_overlay(pipeline, data: bytes, est, out: Path) -> None:
+    import cv2
+
+    from workers.overlay import draw_overlay
+    from workers.stages.decode import decode_image
+
+    img = decode_image(data, pipeline.settings)
+    K = est.result.intrinsics
+    sx, sy = img.scale_x, img.scale_y
+    import numpy as np
+
+    Kw = np.array([[K.fx * sx, 0, (K.cx + 0.5) * sx - 0.5], [0, K.fy * sy, (K.cy + 0.5) * sy - 0.5], [0, 0, 1]])
+    models = []
+    for o, obj in zip(est.objects, est.result.objects):
+        pipeline._ensure_render_model(o.model.cad_id)
+        models.append((o.model.cad_id, o.fit.T_cam_from_canon, f"{obj.name} ({obj.confidence:.2f})"))
+    picture = draw_overlay(img.rgb, models, Kw)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(out), cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
+
+
+# -- bench ---------------------------------------------------------------------------------------
+def cmd_bench(args) -> int:
+    if args.action == "make":
+        from workers.bench.make import make_test_set
+
+        ensure_ready()
+        make_test_set(_catalog(), Path(args.out), n=args.n, seed=args.seed)
+        print(f"test set written to {args.out}")
+    elif args.action == "run":
+        from workers.bench.run import run_bench
+
+        ensure_ready()
+        print(run_bench(Path(args.set), limit=args.limit, overlays=args.overlays))
+    elif args.action == "cache":
+        from workers.bench.cache_bench import cache_bench
+
+        print(cache_bench(_settings()))
+    elif args.action == "features":
+        from workers.bench.features_compare import compare_features
+
+        print(compare_features(tuple(args.categories.split(",")), n=args.n))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="cadpose", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    c = sub.add_parser("catalog", help="manage the CAD catalog")
+    csub = c.add_subparsers(dest="action", required=True)
+    cl = csub.add_parser("list")
+    cl.add_argument("--category")
+    ca = csub.add_parser("add")
+    ca.add_argument("file")
+    ca.add_argument("--category", required=True)
+    ca.add_argument("--name")
+    ca.add_argument("--units", default="m", choices=["m", "cm", "mm", "in"])
+    ca.add_argument("--scale", type=float)
+    ca.add_argument("--up-axis", default="+y")
+    ca.add_argument("--front-axis", default="+z")
+    cr = csub.add_parser("remove")
+    cr.add_argument("cad_id")
+    csub.add_parser("seed", help="add the default catalog shipped in cad_store/assets")
+    c.set_defaults(func=cmd_catalog)
+
+    k = sub.add_parser("cache", help="render cache")
+    ksub = k.add_subparsers(dest="action", required=True)
+    kb = ksub.add_parser("build", help="build missing cache entries (progress bar)")
+    kb.add_argument("--jobs", type=int, default=2)
+    k.set_defaults(func=cmd_cache)
+
+    e = sub.add_parser("estimate", help="photo -> CAD model + pose (JSON on stdout)")
+    e.add_argument("photo")
+    e.add_argument("--intrinsics", help="fx,fy,cx,cy in pixels of the upright original image")
+    e.add_argument("--category")
+    e.add_argument("--bbox", help="x0,y0,x1,y1 if the object is already detected")
+    e.add_argument("--max-objects", type=int, default=1)
+    e.add_argument("--scorer", default="sm-at", choices=["sm-at", "sm-ni"])
+    e.add_argument("--overlay", help="write the photo with the model drawn over it (PNG)")
+    e.add_argument("--quiet", action="store_true")
+    e.set_defaults(func=cmd_estimate)
+
+    b = sub.add_parser("bench", help="the yardstick")
+    bsub = b.add_subparsers(dest="action", required=True)
+    bm = bsub.add_parser("make", help="render the seeded test set")
+    bm.add_argument("--out", default="out/bench/default")
+    bm.add_argument("--n", type=int, default=300)
+    bm.add_argument("--seed", type=int, default=0)
+    br = bsub.add_parser("run", help="run estimate on the test set and print the tables")
+    br.add_argument("--set", default="out/bench/default")
+    br.add_argument("--limit", type=int)
+    br.add_argument("--overlays", type=int, default=8, help="write this many overlay pictures")
+    bsub.add_parser("cache", help="time the cache build and (category, bin) lookups")
+    bf = bsub.add_parser("features", help="compare local features for retrieval")
+    bf.add_argument("--categories", default="chair,car")
+    bf.add_argument("--n", type=int, default=40)
+    b.set_defaults(func=cmd_bench)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except CadposeError as err:
+        print(json.dumps(err.to_body()), file=sys.stdout)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

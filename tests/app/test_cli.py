@@ -1,0 +1,62 @@
+"""The CLI on the small test catalog: catalog commands, estimate with overlay, error envelopes."""
+import json
+
+import pytest
+import trimesh
+
+from app import cli
+from app.settings import get_settings
+from cad_store.catalog import Catalog
+from tests.scenes import render_scene
+
+
+@pytest.fixture
+def use_data_dir(monkeypatch):
+    def _use(path):
+        monkeypatch.setenv("CADPOSE_DATA_DIR", str(path))
+        get_settings.cache_clear()
+
+    yield _use
+    get_settings.cache_clear()
+
+
+def test_catalog_add_list_and_errors(tmp_path, use_data_dir, capsys):
+    use_data_dir(tmp_path / "data")
+    box = tmp_path / "crate.obj"
+    box.write_text(trimesh.creation.box(extents=(40, 30, 20)).export(file_type="obj"))
+    assert cli.main(["catalog", "add", str(box), "--category", "crate", "--units", "cm"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["extents"] == pytest.approx([0.4, 0.3, 0.2]) and info["status"] == "pending"
+    assert cli.main(["catalog", "list"]) == 0
+    assert info["cad_id"] in capsys.readouterr().out
+    bad = tmp_path / "broken.obj"
+    bad.write_text("v 0 0 0\nf 1 2 3\ngarbage")
+    assert cli.main(["catalog", "add", str(bad), "--category", "crate"]) == 2
+    assert json.loads(capsys.readouterr().out)["error"]["code"] == "mesh_invalid"
+
+
+def test_estimate_prints_result_and_writes_overlay(small_settings, tmp_path, use_data_dir, capsys):
+    use_data_dir(small_settings.data_dir)
+    catalog = Catalog.from_settings(small_settings)
+    cad_id = {m.name: m.cad_id for m in catalog.list()}["car-kit/van"]
+    scene = render_scene(catalog, cad_id, 300, 15, 0, seed=5)
+    photo = tmp_path / "van.jpg"
+    photo.write_bytes(scene.jpeg())
+    overlay = tmp_path / "overlay.png"
+    K = scene.K
+    ys, xs = scene.mask.nonzero()  # the client-detected box path (SPEC bbox)
+    box = f"{xs.min() - 4},{ys.min() - 4},{xs.max() + 4},{ys.max() + 4}"
+    code = cli.main(["estimate", str(photo), "--quiet", "--overlay", str(overlay), "--bbox", box,
+                     "--intrinsics", f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"])
+    assert code == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["objects"][0]["cad_id"] == cad_id
+    assert overlay.stat().st_size > 10_000
+
+
+def test_estimate_bad_photo_prints_error_envelope(small_settings, tmp_path, use_data_dir, capsys):
+    use_data_dir(small_settings.data_dir)
+    photo = tmp_path / "notes.jpg"
+    photo.write_text("not a photo")
+    assert cli.main(["estimate", str(photo), "--quiet"]) == 2
+    assert json.loads(capsys.readouterr().out)["error"]["code"] == "unsupported_media_type"

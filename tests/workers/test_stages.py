@@ -1,0 +1,80 @@
+"""Each stage on real renders of the small test catalog (tests/conftest.py)."""
+import numpy as np
+import pytest
+
+from app.schemas import Scorer
+from cad_store.bins import view_angles, view_of
+from cad_store.cache import RenderCache
+from cad_store.catalog import Catalog
+from cad_store.frames import geodesic_deg, rot_z, view_rotation
+from cad_store.views import mask_bbox
+from tests.scenes import render_scene
+from workers.config import DEFAULT_CONFIG
+from workers.stages.fit import fit_pose
+from workers.stages.pose import estimate_rotation
+from workers.stages.retrieve import make_query, retrieve
+
+
+@pytest.fixture(scope="module")
+def env(small_settings):
+    catalog = Catalog.from_settings(small_settings)
+    cache = RenderCache(small_settings.cache_dir)
+    cache.load(catalog.list())
+    by_name = {m.name: m.cad_id for m in catalog.list()}
+    return catalog, cache, by_name
+
+
+CASES = [("furniture-kit/chairDesk", 40, 20, 4), ("car-kit/sedan", 130, 10, -6), ("house_interior_pack/Chair_2", 300, 25, 0)]
+
+
+@pytest.mark.parametrize("name,a,e,i", CASES)
+def test_pose_stage_finds_the_view(env, name, a, e, i):
+    catalog, cache, by_name = env
+    scene = render_scene(catalog, by_name[name], a, e, i)
+    hyps = estimate_rotation(scene.mask, cache, cache.categories(), DEFAULT_CONFIG)
+    assert hyps[0].iou > 0.6
+    # the true view is among the top hypotheses of the true model (within a bin)
+    truth = view_rotation(a, e, i)
+    best_err = min(geodesic_deg(rot_z(h.inplane) @ view_rotation(h.azimuth, h.elevation, 0), truth)
+                   for h in hyps[:5] if h.cad_id == scene.cad_id)
+    assert best_err < 20
+
+
+@pytest.mark.parametrize("name,a,e,i", CASES)
+def test_retrieve_ranks_the_true_model_first(env, name, a, e, i):
+    catalog, cache, by_name = env
+    scene = render_scene(catalog, by_name[name], a, e, i, seed=3)
+    category = catalog.get(scene.cad_id).category
+    hyps = estimate_rotation(scene.mask, cache, [category], DEFAULT_CONFIG)
+    q = make_query(scene.rgb, scene.mask, mask_bbox(scene.mask), cache.params.crop_size, cache.params.feature_kind)
+    ranked = retrieve(q, hyps, cache, [category], DEFAULT_CONFIG)
+    for scorer in Scorer:
+        assert ranked[scorer][0].cad_id == scene.cad_id
+        assert ranked[scorer][0].inliers >= DEFAULT_CONFIG.min_inliers
+    assert len(ranked[Scorer.sm_at]) == 3  # one entry per candidate of the category
+
+
+def test_fit_stage_recovers_depth_with_known_K(env):
+    catalog, cache, by_name = env
+    cad_id = by_name["car-kit/van"]
+    scene = render_scene(catalog, cad_id, 60, 15, 0, centre=(300, 250))
+    R_true_virtual = view_rotation(60, 15, 0)
+    fit = fit_pose(cache.models[cad_id].hull, R_true_virtual, mask_bbox(scene.mask), (800, 600), scene.K,
+                   DEFAULT_CONFIG)
+    t, t_gt = fit.T_cam_from_canon[:3, 3], scene.T_cam_from_canon[:3, 3]
+    assert np.linalg.norm(t - t_gt) / np.linalg.norm(t_gt) < 0.05
+    assert geodesic_deg(fit.T_cam_from_canon[:3, :3], scene.T_cam_from_canon[:3, :3]) < 1.0  # ray correction
+    assert fit.iou > 0.9 and not fit.f_estimated
+
+
+def test_fit_stage_estimates_focal_without_K(env):
+    catalog, cache, by_name = env
+    cad_id = by_name["car-kit/van"]
+    scene = render_scene(catalog, cad_id, 60, 15, 0, centre=(400, 300))
+    fit = fit_pose(cache.models[cad_id].hull, view_rotation(60, 15, 0), mask_bbox(scene.mask), (800, 600), None,
+                   DEFAULT_CONFIG)
+    assert fit.f_estimated and fit.iou > 0.85
+    # f and depth are ambiguous from one photo, but their ratio (the object's image size) is not
+    ratio = fit.K[0, 0] / fit.T_cam_from_canon[2, 3]
+    ratio_gt = scene.K[0, 0] / scene.T_cam_from_canon[2, 3]
+    assert abs(ratio / ratio_gt - 1) < 0.1

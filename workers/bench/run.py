@@ -1,0 +1,144 @@
+"""`cadpose bench run`: estimate() on the seeded test set, tables in the paper's layouts.
+
+Every image is run end to end (no category hint, no bbox) with the client K, so translation
+errors are metric. Retrieval ranks (Table 4) count the true model's rank among its category's
+candidates; a wrong category or a missed detection counts as "not found".
+"""
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from app.schemas import EstimateOptions, Intrinsics, Scorer
+from cad_store.frames import geodesic_deg
+from workers.bench.make import load_test_set
+from workers.pipeline import Pipeline
+
+
+def _rank(ranked, cad_id: str) -> int | None:
+    for k, c in enumerate(ranked):
+        if c.cad_id == cad_id:
+            return k + 1
+    return None
+
+
+def _render_iou(pipeline: Pipeline, cad_id: str, T: np.ndarray, K: np.ndarray, gt_mask: np.ndarray) -> float:
+    pipeline._ensure_render_model(cad_id)
+    H, W = gt_mask.shape
+    s = min(1.0, 480.0 / max(H, W))
+    w, h = round(W * s), round(H * s)
+    Ks = K.copy()
+    Ks[0, 0] *= w / W
+    Ks[1, 1] *= h / H
+    Ks[0, 2] = (K[0, 2] + 0.5) * w / W - 0.5
+    Ks[1, 2] = (K[1, 2] + 0.5) * h / H - 0.5
+    _, depth = pipeline._renderer.render(cad_id, T, Ks, w, h, color=False)
+    g = cv2.resize(gt_mask.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
+    r = depth > 0
+    u = np.logical_or(g, r).sum()
+    return float(np.logical_and(g, r).sum() / u) if u else 0.0
+
+
+def evaluate(set_dir: Path, pipeline: Pipeline | None = None, limit: int | None = None, overlays: int = 0) -> dict:
+    """Run the pipeline on every image; returns per-image records and the run's wall time."""
+    pipeline = pipeline or Pipeline()
+    records = []
+    samples = load_test_set(set_dir)[:limit]
+    overlay_dir = set_dir / "overlays"
+    t0 = time.perf_counter()
+    from tqdm import tqdm
+
+    for k, sample in enumerate(tqdm(samples, desc="bench", unit="img")):
+        data = (set_dir / "images" / sample["file"]).read_bytes()
+        K = np.asarray(sample["K"], float)
+        options = EstimateOptions(intrinsics=Intrinsics(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2]))
+        est = pipeline.estimate_detailed(data, options)
+        rec = {"file": sample["file"], "timings": est.result.timings_ms, "n_pred": len(est.objects)}
+        gt = sample["objects"][0] if sample["objects"] else None
+        rec["gt"] = gt
+        if gt is not None and est.objects:
+            o = est.objects[0]
+            T_gt = np.asarray(gt["T_cam_from_canon"], float)
+            T_est = o.fit.T_cam_from_canon
+            gt_mask = cv2.imread(str(set_dir / "masks" / Path(sample["file"]).with_suffix(".png").name), 0) > 0
+            rec.update(
+                category_ok=o.best.category == gt["category"],
+                cad_ok=o.best.cad_id == gt["cad_id"],
+                rank={s.value: _rank(o.rankings.get(s, []), gt["cad_id"]) for s in Scorer},
+                rot_err=geodesic_deg(T_est[:3, :3], T_gt[:3, :3]),
+                t_err=float(np.linalg.norm(T_est[:3, 3] - T_gt[:3, 3])),
+                t_rel=float(np.linalg.norm(T_est[:3, 3] - T_gt[:3, 3]) / np.linalg.norm(T_gt[:3, 3])),
+                mask_iou=_render_iou(pipeline, o.model.cad_id, T_est, o.fit.K, gt_mask),
+            )
+            if k < overlays:
+                from app.cli import write_overlay
+
+                write_overlay(pipeline, data, est, overlay_dir / f"{Path(sample['file']).stem}.png")
+        records.append(rec)
+    return {"records": records, "seconds": time.perf_counter() - t0}
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.1f} %"
+
+
+def tables(records: list[dict]) -> str:
+    pos = [r for r in records if r["gt"] is not None]
+    neg = [r for r in records if r["gt"] is None]
+    det = [r for r in pos if "rot_err" in r]
+    lines = [f"images: {len(records)} ({len(pos)} with an object, {len(neg)} without)", ""]
+    lines += [
+        f"- object found: {len(det)}/{len(pos)} ({_pct(len(det) / max(1, len(pos)))}); "
+        f"false objects on empty images: {sum(r['n_pred'] > 0 for r in neg)}/{len(neg)}",
+        f"- category correct: {sum(r['category_ok'] for r in det)}/{len(pos)} "
+        f"({_pct(sum(r['category_ok'] for r in det) / max(1, len(pos)))})",
+        "",
+        "Retrieval (Table 4 layout: images whose true model ranks k-th; over all images with an object)",
+        "",
+        "| scorer | rank 1 | rank 2 | rank 3 | rank 4 | rank 5 | top-1 | top-3 | top-5 |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for s in Scorer:
+        ranks = [r["rank"][s.value] for r in det if r["rank"][s.value] is not None]
+        counts = [sum(1 for x in ranks if x == k) for k in range(1, 6)]
+        cum = np.cumsum(counts)
+        n = max(1, len(pos))
+        lines.append(f"| {s.value.upper()} | " + " | ".join(str(c) for c in counts)
+                     + f" | {_pct(cum[0] / n)} | {_pct(cum[2] / n)} | {_pct(cum[4] / n)} |")
+    lines += ["", "Rotation (Table 1 layout; error = geodesic distance, canonical frame)", "",
+              "| category | n | Acc30 | MedErr (deg) |", "|---|---|---|---|"]
+    by_cat = defaultdict(list)
+    for r in pos:
+        by_cat[r["gt"]["category"]].append(r.get("rot_err", 180.0))  # a miss counts as 180 deg
+    accs, meds = [], []
+    for c in sorted(by_cat):
+        e = np.array(by_cat[c])
+        accs.append(np.mean(e < 30))
+        meds.append(np.median(e))
+        lines.append(f"| {c} | {len(e)} | {_pct(accs[-1])} | {meds[-1]:.2f} |")
+    all_e = np.array([x for v in by_cat.values() for x in v]) if by_cat else np.zeros(1)
+    lines.append(f"| All Classes | {len(all_e)} | {_pct(np.mean(accs) if accs else 0)} | {np.mean(meds) if meds else 0:.2f} |")
+    lines.append(f"| All Samples | {len(all_e)} | {_pct(np.mean(all_e < 30))} | {np.median(all_e):.2f} |")
+    if det:
+        iou = np.array([r["mask_iou"] for r in det])
+        trel = np.array([r["t_rel"] for r in det])
+        tabs = np.array([r["t_err"] for r in det])
+        lines += ["", "Alignment (detected objects, client K)", "",
+                  f"- projected-mask IoU vs ground-truth mask: median {np.median(iou):.3f}, "
+                  f"> 0.7 for {_pct(np.mean(iou > 0.7))}",
+                  f"- translation error: median {np.median(tabs):.3f} m, median {_pct(np.median(trel))} of the "
+                  f"distance, p90 {_pct(np.quantile(trel, 0.9))}"]
+    lines += ["", "Latency per image (ms)", "", "| stage | p50 | p95 |", "|---|---|---|"]
+    for stage in ["decode", "detect", "pose", "retrieve", "fit", "total"]:
+        v = np.array([r["timings"].get(stage, 0.0) for r in records])
+        lines.append(f"| {stage} | {np.percentile(v, 50):.1f} | {np.percentile(v, 95):.1f} |")
+    return "\n".join(lines)
+
+
+def run_bench(set_dir: Path, limit: int | None = None, overlays: int = 8) -> str:
+    out = evaluate(Path(set_dir), limit=limit, overlays=overlays)
+    return tables(out["records"]) + f"\n\nwall time: {out['seconds']:.0f} s"

@@ -1,0 +1,254 @@
+"""photo bytes -> Result: decode -> detect -> pose -> retrieve -> fit -> assemble.
+
+`Pipeline.estimate` is the one entry the CLI, the worker process and the benchmark call. A
+Pipeline loads the catalog and the render cache once; keep one per process.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from app.errors import CadposeError, ErrorCode
+from app.schemas import EstimateOptions, ImageSize, Intrinsics, Result
+from app.settings import Settings, get_settings
+from cad_store.cache import ModelViews, RenderCache
+from cad_store.catalog import Catalog
+from cad_store.frames import rot_z, view_rotation
+from cad_store.render import get_renderer
+from workers.config import DEFAULT_CONFIG, PipelineConfig
+from workers.stages.assemble import assemble_object
+from workers.stages.decode import DecodedImage, decode_image
+from workers.stages.detect import Instance, detect
+from workers.stages.fit import FitResult, fit_pose
+from workers.stages.pose import RotationHypothesis, estimate_rotation
+from workers.stages.retrieve import CandidateScore, make_query, retrieve
+
+MODEL_VERSIONS = {"detector": "classical-saliency-grabcut-1", "pose": "silhouette-search-1"}
+
+
+@dataclass
+class ObjectEstimate:
+    """Everything one object's stages produced (the benchmark reads more than the Result)."""
+
+    instance: Instance
+    hypotheses: list[RotationHypothesis]
+    ranked: list[CandidateScore]  # under the requested scorer
+    rankings: dict  # Scorer -> ranked list (the benchmark compares SM-AT and SM-NI)
+    best: CandidateScore
+    model: ModelViews
+    R_virtual: np.ndarray
+    fit: FitResult
+    silhouette_iou: float
+
+
+@dataclass
+class Estimate:
+    result: Result
+    objects: list[ObjectEstimate] = field(default_factory=list)
+
+
+class Pipeline:
+    def __init__(
+        self,
+        settings: Settings | None = None,
+        config: PipelineConfig = DEFAULT_CONFIG,
+        catalog: Catalog | None = None,
+        cache: RenderCache | None = None,
+    ):
+        self.settings = settings or get_settings()
+        self.config = config
+        self.catalog = catalog or Catalog.from_settings(self.settings)
+        self.cache = cache or RenderCache(self.settings.cache_dir)
+        self.reload()
+        self._renderer = get_renderer()
+
+    def reload(self) -> int:
+        """Load cache entries of models that became ready since the last call."""
+        from app.schemas import CadModelStatus
+
+        return self.cache.load(self.catalog.list(status=CadModelStatus.ready))
+
+    def model_versions(self) -> dict[str, str]:
+        return {**MODEL_VERSIONS, "render_cache": self.cache.params.key(), "pipeline": self.config.version()}
+
+    def _ensure_render_model(self, cad_id: str) -> None:
+        if not self._renderer.has_model(cad_id):
+            prepared = self.catalog.load_prepared(self.catalog.get(cad_id))
+            self._renderer.add_model(cad_id, prepared.parts)
+
+    def estimate(self, data: bytes, options: EstimateOptions | None = None) -> Result:
+        return self.estimate_detailed(data, options).result
+
+    def estimate_detailed(self, data: bytes, options: EstimateOptions | None = None) -> Estimate:
+        options = options or EstimateOptions()
+        t_start = time.perf_counter()
+        timings = {"decode": 0.0, "detect": 0.0, "pose": 0.0, "retrieve": 0.0, "fit": 0.0}
+
+        t = time.perf_counter()
+        img = decode_image(data, self.settings)
+        timings["decode"] = _ms(t)
+        W, H = img.original_width, img.original_height
+        K_known, source = self._known_intrinsics(options, img)
+        categories = self._categories(options.category)
+
+        t = time.perf_counter()
+        hint = None
+        if options.bbox is not None:
+            x0, y0, x1, y1 = options.bbox
+            sx, sy = img.scale_x, img.scale_y  # pixel-edge coordinates: x' = (x + 0.5) s - 0.5
+            hint = ((x0 + 0.5) * sx - 0.5, (y0 + 0.5) * sy - 0.5, (x1 + 0.5) * sx - 0.5, (y1 + 0.5) * sy - 0.5)
+        instances = detect(img.rgb, max_objects=options.max_objects, hint_bbox=hint)
+        timings["detect"] = _ms(t)
+
+        found: list[ObjectEstimate] = []
+        for inst in instances[: options.max_objects]:
+            est = self._one_object(img, inst, categories, options, K_known, timings)
+            if est is not None:
+                found.append(est)
+                if K_known is None:  # later objects share the first object's focal length
+                    K_known = est.fit.K
+        found.sort(key=lambda o: -o.best.score(options.scorer))
+
+        if found:
+            K = found[0].fit.K
+        elif K_known is not None:
+            K = K_known
+        else:
+            f = 0.5 * max(W, H) / np.tan(np.deg2rad(self.config.f_prior_fov_deg) / 2)
+            K = np.array([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1.0]])
+        objects = [self._assemble(img, o, options) for o in found]
+        timings["total"] = _ms(t_start)
+        result = Result(
+            image=ImageSize(width=W, height=H),
+            intrinsics=Intrinsics(fx=float(K[0, 0]), fy=float(K[1, 1]), cx=float(K[0, 2]), cy=float(K[1, 2]),
+                                  width=W, height=H),
+            intrinsics_source=source,
+            objects=objects,
+            timings_ms={k: round(v, 2) for k, v in timings.items()},
+            model_versions=self.model_versions(),
+        )
+        return Estimate(result, found)
+
+    # -- helpers -----------------------------------------------------------------------------
+    def _known_intrinsics(self, options: EstimateOptions, img: DecodedImage):
+        W, H = img.original_width, img.original_height
+        if options.intrinsics is not None:
+            k = options.intrinsics
+            if (k.width and k.width != W) or (k.height and k.height != H):
+                raise CadposeError(
+                    ErrorCode.invalid_intrinsics,
+                    f"intrinsics are for {k.width}x{k.height} but the upright image is {W}x{H}; send them for the "
+                    "upright image at its original resolution",
+                )
+            if not (-0.5 <= k.cx <= W - 0.5 and -0.5 <= k.cy <= H - 0.5):
+                raise CadposeError(ErrorCode.invalid_intrinsics, f"principal point ({k.cx}, {k.cy}) lies outside the {W}x{H} image")
+            return np.array([[k.fx, 0, k.cx], [0, k.fy, k.cy], [0, 0, 1.0]]), "client"
+        if img.exif_intrinsics is not None:
+            k = img.exif_intrinsics
+            return np.array([[k.fx, 0, k.cx], [0, k.fy, k.cy], [0, 0, 1.0]]), "exif"
+        return None, "estimated"
+
+    def _categories(self, hint: str | None) -> list[str]:
+        available = self.cache.categories()
+        if not available:
+            raise CadposeError(ErrorCode.catalog_empty, "no CAD model is ready yet; add models or wait for the render cache")
+        if hint is None:
+            return available
+        slug = hint.strip().lower()
+        if slug not in available:
+            raise CadposeError(ErrorCode.unknown_category, f"category '{hint}' is not in the catalog; known: {', '.join(available)}")
+        return [slug]
+
+    def _one_object(self, img, inst: Instance, categories, options, K_known, timings) -> ObjectEstimate | None:
+        cfg = self.config
+        t = time.perf_counter()
+        hyps = estimate_rotation(inst.mask, self.cache, categories, cfg)
+        timings["pose"] += _ms(t)
+        if not hyps or hyps[0].iou < cfg.min_silhouette_iou:
+            return None  # nothing of the catalog looks like this silhouette
+        best_per_cat: dict[str, float] = {}
+        for h in hyps:
+            best_per_cat.setdefault(h.category, h.iou)
+        chosen_cats = [c for c, v in best_per_cat.items() if v >= hyps[0].iou - cfg.category_margin][:2]
+
+        t = time.perf_counter()
+        query = make_query(img.rgb, inst.mask, inst.bbox, self.cache.params.crop_size, self.cache.params.feature_kind)
+        rankings = retrieve(query, hyps, self.cache, chosen_cats, cfg)
+        ranked = rankings[options.scorer]
+        timings["retrieve"] += _ms(t)
+        if not ranked:
+            return None
+        best = ranked[0]
+        if best.inliers == 0:  # no feature evidence at all: trust the silhouette search
+            h = hyps[0]
+            best = next((c for c in ranked if c.cad_id == h.cad_id), best)
+            best = CandidateScore(best.cad_id, best.category, best.name, h.view, h.inplane, 0, 0.0, 0.0, None)
+        model = self.cache.models[best.cad_id]
+
+        t = time.perf_counter()
+        a, e = _view_angles(best.view)
+        R_virtual = rot_z(best.inplane) @ view_rotation(a, e, 0.0)
+        bbox_orig = _to_original(inst.bbox, img)
+        fit = fit_pose(model.hull, R_virtual, bbox_orig, (img.original_width, img.original_height), K_known, cfg)
+        sil_iou = self._silhouette_iou(model.cad_id, fit, inst.mask, img)
+        timings["fit"] += _ms(t)
+        return ObjectEstimate(inst, hyps, ranked, rankings, best, model, R_virtual, fit, sil_iou)
+
+    def _silhouette_iou(self, cad_id: str, fit: FitResult, mask: np.ndarray, img: DecodedImage) -> float:
+        """IoU of the fitted model's rendered silhouette with the detected mask (work resolution)."""
+        self._ensure_render_model(cad_id)
+        h, w = mask.shape
+        s = min(1.0, 400.0 / max(h, w))
+        rw, rh = max(1, round(w * s)), max(1, round(h * s))
+        K = fit.K.copy()
+        K[0, :] *= rw / img.original_width
+        K[1, :] *= rh / img.original_height
+        K[0, 2] = (fit.K[0, 2] + 0.5) * rw / img.original_width - 0.5
+        K[1, 2] = (fit.K[1, 2] + 0.5) * rh / img.original_height - 0.5
+        _, depth = self._renderer.render(cad_id, fit.T_cam_from_canon, K, rw, rh, color=False)
+        m = cv2.resize(mask.astype(np.uint8), (rw, rh), interpolation=cv2.INTER_NEAREST) > 0
+        r = depth > 0
+        union = np.logical_or(m, r).sum()
+        return float(np.logical_and(m, r).sum() / union) if union else 0.0
+
+    def _assemble(self, img: DecodedImage, o: ObjectEstimate, options: EstimateOptions):
+        mask_orig = cv2.resize(o.instance.mask.astype(np.uint8), (img.original_width, img.original_height),
+                               interpolation=cv2.INTER_NEAREST) > 0
+        a, e = _view_angles(o.best.view)
+        return assemble_object(
+            o.best, o.ranked, options.scorer, o.fit.T_cam_from_canon, o.model.T_canon_from_model,
+            (a, e, o.best.inplane), _to_original(o.instance.bbox, img), mask_orig,
+            score=o.best.score(options.scorer), confidence=o.silhouette_iou, silhouette_iou=o.silhouette_iou,
+        )
+
+
+def _view_angles(view: int) -> tuple[float, float]:
+    from cad_store.bins import view_angles
+
+    return view_angles(view)
+
+
+def _to_original(bbox, img: DecodedImage) -> tuple[float, float, float, float]:
+    x0, y0, x1, y1 = bbox
+    sx, sy = img.scale_x, img.scale_y
+    return ((x0 + 0.5) / sx - 0.5, (y0 + 0.5) / sy - 0.5, (x1 + 0.5) / sx - 0.5, (y1 + 0.5) / sy - 0.5)
+
+
+def _ms(t0: float) -> float:
+    return (time.perf_counter() - t0) * 1000.0
+
+
+_DEFAULT: Pipeline | None = None
+
+
+def estimate(image_bytes: bytes, options: EstimateOptions | None = None, pipeline: Pipeline | None = None) -> Result:
+    """Module-level entry: uses (and creates once) the process's default Pipeline."""
+    global _DEFAULT
+    if pipeline is None:
+        if _DEFAULT is None:
+            _DEFAULT = Pipeline()
+        pipeline = _DEFAULT
+    return pipeline.estimate(image_bytes, options)
