@@ -8,6 +8,8 @@ import json
 
 @dataclass(frozen=True)
 class PipelineConfig:
+    # detect
+    detect_candidates: int = 3  # proposals verified against the catalog's silhouettes (no client bbox)
     # pose (rotation search over cached silhouettes)
     coarse_inplane_step: float = 15.0  # degrees; query silhouettes rotated over the full circle
     inplane_range: float = 180.0  # search |inplane| <= this (photos are mostly upright; 180 = all)
@@ -15,6 +17,9 @@ class PipelineConfig:
     refine_top: int = 12  # (model, view) pairs refined in in-plane
     min_silhouette_iou: float = 0.45  # below: not a catalog object -> objects: []
     category_margin: float = 0.04  # other categories within this IoU of the best are also retrieved
+    max_categories: int = 2  # ... at most this many (local features then decide between them)
+    own_views: int = 2  # per model: its best silhouette views, checked by features to pick the category
+    feature_category: bool = False  # category = best SM-AT over every model at its own views (measured: no gain yet)
     # retrieve (SM-AT / SM-NI)
     hypotheses: int = 3  # distinct chosen views whose neighbours are searched
     neighbour_radius: int = 1
@@ -27,6 +32,8 @@ class PipelineConfig:
     tz_grid: tuple[float, float, float] = (0.05, 1.95, 0.05)  # paper: unit-size model
     fit_crop_px: int = 600  # the paper's image size, in which the f grid is expressed
     f_prior_fov_deg: float = 60.0  # tie-break among equal-IoU (f, tz): closest to this FOV
+    f_tie_iou: float = 0.02  # IoU within this of the best counts as a tie
+    fov_range_deg: tuple[float, float] = (25.0, 110.0)  # plausible camera FOV (long side) for estimated f
     depth_steps: int = 241  # known-K depth search resolution
 
     def version(self) -> str:

@@ -24,7 +24,7 @@ from workers.stages.decode import DecodedImage, decode_image
 from workers.stages.detect import Instance, detect
 from workers.stages.fit import FitResult, fit_pose
 from workers.stages.pose import RotationHypothesis, estimate_rotation
-from workers.stages.retrieve import CandidateScore, make_query, retrieve
+from workers.stages.retrieve import CandidateScore, category_evidence, make_query, retrieve
 
 MODEL_VERSIONS = {"detector": "classical-saliency-grabcut-1", "pose": "silhouette-search-1"}
 
@@ -100,12 +100,25 @@ class Pipeline:
             x0, y0, x1, y1 = options.bbox
             sx, sy = img.scale_x, img.scale_y  # pixel-edge coordinates: x' = (x + 0.5) s - 0.5
             hint = ((x0 + 0.5) * sx - 0.5, (y0 + 0.5) * sy - 0.5, (x1 + 0.5) * sx - 0.5, (y1 + 0.5) * sy - 0.5)
-        instances = detect(img.rgb, max_objects=options.max_objects, hint_bbox=hint)
+        n = options.max_objects if hint else max(options.max_objects, self.config.detect_candidates)
+        instances = detect(img.rgb, max_objects=n, hint_bbox=hint)
         timings["detect"] = _ms(t)
 
+        # the catalog verifies the detector: each proposal's silhouette is searched against the
+        # cached views, and the proposals that look most like a catalog model are kept
+        t = time.perf_counter()
+        verified = []
+        for inst in instances:
+            hyps = estimate_rotation(inst.mask, self.cache, categories, self.config)
+            if hyps and hyps[0].iou >= self.config.min_silhouette_iou:
+                verified.append((inst, hyps))
+        # silhouette agreement alone favours boxy background regions; weigh in the objectness
+        verified.sort(key=lambda v: -v[1][0].iou * v[0].score)
+        timings["pose"] += _ms(t)
+
         found: list[ObjectEstimate] = []
-        for inst in instances[: options.max_objects]:
-            est = self._one_object(img, inst, categories, options, K_known, timings)
+        for inst, hyps in verified[: options.max_objects]:
+            est = self._complete_object(img, inst, hyps, options, K_known, timings)
             if est is not None:
                 found.append(est)
                 if K_known is None:  # later objects share the first object's focal length
@@ -162,20 +175,21 @@ class Pipeline:
             raise CadposeError(ErrorCode.unknown_category, f"category '{hint}' is not in the catalog; known: {', '.join(available)}")
         return [slug]
 
-    def _one_object(self, img, inst: Instance, categories, options, K_known, timings) -> ObjectEstimate | None:
+    def _complete_object(self, img, inst: Instance, hyps, options, K_known, timings) -> ObjectEstimate | None:
+        """Retrieve and fit one verified object (hyps: its rotation hypotheses, best first)."""
         cfg = self.config
-        t = time.perf_counter()
-        hyps = estimate_rotation(inst.mask, self.cache, categories, cfg)
-        timings["pose"] += _ms(t)
-        if not hyps or hyps[0].iou < cfg.min_silhouette_iou:
-            return None  # nothing of the catalog looks like this silhouette
         best_per_cat: dict[str, float] = {}
         for h in hyps:
             best_per_cat.setdefault(h.category, h.iou)
-        chosen_cats = [c for c, v in best_per_cat.items() if v >= hyps[0].iou - cfg.category_margin][:2]
+        chosen_cats = [c for c, v in best_per_cat.items() if v >= hyps[0].iou - cfg.category_margin][
+            : cfg.max_categories]
 
         t = time.perf_counter()
         query = make_query(img.rgb, inst.mask, inst.bbox, self.cache.params.crop_size, self.cache.params.feature_kind)
+        if cfg.feature_category and options.category is None and len(best_per_cat) > 1:
+            evidence = category_evidence(query, hyps, self.cache, cfg)
+            if evidence and evidence[0][1] > 0:
+                chosen_cats = [evidence[0][0]]
         rankings = retrieve(query, hyps, self.cache, chosen_cats, cfg)
         ranked = rankings[options.scorer]
         timings["retrieve"] += _ms(t)

@@ -43,8 +43,16 @@ def _render_iou(pipeline: Pipeline, cad_id: str, T: np.ndarray, K: np.ndarray, g
     return float(np.logical_and(g, r).sum() / u) if u else 0.0
 
 
-def evaluate(set_dir: Path, pipeline: Pipeline | None = None, limit: int | None = None, overlays: int = 0) -> dict:
-    """Run the pipeline on every image; returns per-image records and the run's wall time."""
+HINTS = ("none", "bbox", "bbox+category")
+
+
+def evaluate(set_dir: Path, pipeline: Pipeline | None = None, limit: int | None = None, overlays: int = 0,
+             hints: str = "none") -> dict:
+    """Run the pipeline on every image; returns per-image records and the run's wall time.
+
+    hints: "none" (end to end), "bbox" (the ground-truth box is sent as the client's bbox) or
+    "bbox+category" (also the category hint) -- to tell detection errors from the later stages'.
+    """
     pipeline = pipeline or Pipeline()
     records = []
     samples = load_test_set(set_dir)[:limit]
@@ -53,18 +61,24 @@ def evaluate(set_dir: Path, pipeline: Pipeline | None = None, limit: int | None 
     from tqdm import tqdm
 
     for k, sample in enumerate(tqdm(samples, desc="bench", unit="img")):
-        data = (set_dir / "images" / sample["file"]).read_bytes()
+        data = Path(sample["path"]).read_bytes()
         K = np.asarray(sample["K"], float)
-        options = EstimateOptions(intrinsics=Intrinsics(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2]))
+        gt = sample["objects"][0] if sample["objects"] else None
+        if hints != "none" and gt is None:
+            continue  # hints need an object
+        options = EstimateOptions(
+            intrinsics=Intrinsics(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2]),
+            bbox=[float(x) for x in gt["bbox"]] if hints != "none" else None,
+            category=gt["category"] if hints == "bbox+category" else None,
+        )
         est = pipeline.estimate_detailed(data, options)
         rec = {"file": sample["file"], "timings": est.result.timings_ms, "n_pred": len(est.objects)}
-        gt = sample["objects"][0] if sample["objects"] else None
         rec["gt"] = gt
         if gt is not None and est.objects:
             o = est.objects[0]
             T_gt = np.asarray(gt["T_cam_from_canon"], float)
             T_est = o.fit.T_cam_from_canon
-            gt_mask = cv2.imread(str(set_dir / "masks" / Path(sample["file"]).with_suffix(".png").name), 0) > 0
+            gt_mask = cv2.imread(str(sample["mask_path"]), 0) > 0
             rec.update(
                 category_ok=o.best.category == gt["category"],
                 cad_ok=o.best.cad_id == gt["cad_id"],
@@ -139,6 +153,6 @@ def tables(records: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def run_bench(set_dir: Path, limit: int | None = None, overlays: int = 8) -> str:
-    out = evaluate(Path(set_dir), limit=limit, overlays=overlays)
-    return tables(out["records"]) + f"\n\nwall time: {out['seconds']:.0f} s"
+def run_bench(set_dir: Path, limit: int | None = None, overlays: int = 8, hints: str = "none") -> str:
+    out = evaluate(Path(set_dir), limit=limit, overlays=overlays, hints=hints)
+    return f"hints: {hints}\n" + tables(out["records"]) + f"\n\nwall time: {out['seconds']:.0f} s"

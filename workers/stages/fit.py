@@ -73,10 +73,18 @@ def fit_pose(
         tzs = np.arange(config.tz_grid[0], config.tz_grid[1] + 1e-9, config.tz_grid[2])
         F, TZ = (g.ravel() for g in np.meshgrid(fs, tzs))
         ious = centred_iou(project_boxes(unit, R_virtual, F, TZ), bw * s, bh * s)
-        f_prior = 0.5 * max(W, H) / np.tan(np.deg2rad(config.f_prior_fov_deg) / 2) * s
-        near = ious >= ious.max() - 0.005  # ties on the IoU ridge: prefer the prior focal length
-        j = np.flatnonzero(near)[np.argmin(np.abs(np.log(F[near] / f_prior)))]
-        f = F[j] / s
+        f_of_fov = lambda fov: 0.5 * max(W, H) / np.tan(np.deg2rad(fov) / 2) * s  # noqa: E731 (crop px)
+        f_prior = f_of_fov(config.f_prior_fov_deg)
+        # beyond the paper: the grid is crop-relative, so keep only focal lengths that give the whole
+        # photo a camera-like field of view; among near-ties on the IoU ridge prefer the prior
+        lo, hi = f_of_fov(config.fov_range_deg[1]), f_of_fov(config.fov_range_deg[0])
+        ok = (F >= lo) & (F <= hi)
+        if ok.any():
+            near = ok & (ious >= ious[ok].max() - config.f_tie_iou)
+            j = np.flatnonzero(near)[np.argmin(np.abs(np.log(F[near] / f_prior)))]
+            f = F[j] / s
+        else:  # the object is so small in the photo that the grid holds no plausible f
+            f = f_prior / s
         K = np.array([[f, 0, (W - 1) / 2.0], [0, f, (H - 1) / 2.0], [0, 0, 1.0]])
         estimated = True
     else:

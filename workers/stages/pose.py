@@ -98,9 +98,15 @@ def estimate_rotation(
         mi, view = index.split(int(flat))
         m = index.models[mi]
         out[int(flat)] = RotationHypothesis(m.cad_id, m.category, view, _wrap(angles[j]), float(scores[j]))
-    # the rest of the ranking at coarse resolution (cheap, keeps category evidence)
-    rest = np.argsort(-best)[config.refine_top : config.refine_top * 20]
+    # the rest at coarse resolution: the next best overall, and every model's own best views
+    # (the retrieve stage checks those with local features to decide the category)
+    rest = list(np.argsort(-best)[config.refine_top : config.refine_top * 20])
+    per_model = best.reshape(len(index.models), bins.N_VIEWS)
+    for mi in range(len(index.models)):
+        rest += [mi * bins.N_VIEWS + int(v) for v in np.argsort(-per_model[mi])[: config.own_views]]
     for flat in rest:
+        if int(flat) in out:
+            continue
         mi, view = index.split(int(flat))
         m = index.models[mi]
         out[int(flat)] = RotationHypothesis(m.cad_id, m.category, view, _wrap(coarse[best_angle[flat]]), float(best[flat]))

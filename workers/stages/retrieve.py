@@ -146,3 +146,24 @@ def retrieve(
     for s in Scorer:
         ranked[s].sort(key=lambda c: (-c.score(s), -c.inliers))
     return ranked
+
+
+def category_evidence(
+    query: Query, hypotheses: list[RotationHypothesis], cache: RenderCache, config: PipelineConfig
+) -> list[tuple[str, float]]:
+    """Categories ranked by their best SM-AT score over every model at its own best silhouette
+    views (no neighbours: a cheap check, about two feature matches per model)."""
+    size = cache.params.crop_size
+    per_model: dict[str, list[RotationHypothesis]] = {}
+    for h in hypotheses:
+        lst = per_model.setdefault(h.cad_id, [])
+        if len(lst) < config.own_views:
+            lst.append(h)
+    best: dict[str, float] = {}
+    for cad_id, hs in per_model.items():
+        model = cache.models[cad_id]
+        for h in hs:
+            n, A = score_pair(query.features, model.features(h.view), h.inplane, size, config)
+            score = s_at(rotation_error(A)) * n if A is not None else 0.0
+            best[model.category] = max(best.get(model.category, 0.0), score)
+    return sorted(best.items(), key=lambda kv: -kv[1])
