@@ -158,3 +158,31 @@ class CadModelInfo(BaseModel):
     license: str = ""
     created_at: str
     cached_bins: int = 0
+
+
+class Job(BaseModel):
+    """SPEC job object (GET /v1/jobs/{job_id}); also the record kept in Redis."""
+
+    job_id: str
+    status: JobStatus
+    stage: JobStage | None = None
+    created_at: str
+    updated_at: str
+    attempts: int = 0
+    error: ErrorBody | None = None
+    result: Result | None = None
+    links: dict[str, str] = Field(default_factory=dict)
+
+
+class JobList(BaseModel):
+    data: list[Job]
+    count: int
+    next_after: str | None = None
+
+
+class QueueMessage(BaseModel):
+    """What the API puts on the stream for a worker (the image bytes live under image_key)."""
+
+    job_id: str
+    image_key: str
+    options: EstimateOptions

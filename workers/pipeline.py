@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 
 from app.errors import CadposeError, ErrorCode
-from app.schemas import EstimateOptions, ImageSize, Intrinsics, Result
+from app.schemas import EstimateOptions, ImageSize, Intrinsics, JobStage, Result
 from app.settings import Settings, get_settings
 from cad_store.cache import ModelViews, RenderCache
 from cad_store.catalog import Catalog
@@ -74,16 +74,19 @@ class Pipeline:
     def model_versions(self) -> dict[str, str]:
         return {**MODEL_VERSIONS, "render_cache": self.cache.params.key(), "pipeline": self.config.version()}
 
-    def _ensure_render_model(self, cad_id: str) -> None:
+    def ensure_render_model(self, cad_id: str) -> None:
+        """Register the model's mesh with this process's renderer (once)."""
         if not self._renderer.has_model(cad_id):
             prepared = self.catalog.load_prepared(self.catalog.get(cad_id))
             self._renderer.add_model(cad_id, prepared.parts)
 
-    def estimate(self, data: bytes, options: EstimateOptions | None = None) -> Result:
-        return self.estimate_detailed(data, options).result
+    def estimate(self, data: bytes, options: EstimateOptions | None = None, on_stage=None) -> Result:
+        return self.estimate_detailed(data, options, on_stage).result
 
-    def estimate_detailed(self, data: bytes, options: EstimateOptions | None = None) -> Estimate:
+    def estimate_detailed(self, data: bytes, options: EstimateOptions | None = None, on_stage=None) -> Estimate:
+        """on_stage: optional callable(JobStage) told when each stage starts (the worker's job record)."""
         options = options or EstimateOptions()
+        stage = on_stage or (lambda _s: None)
         t_start = time.perf_counter()
         timings = {"decode": 0.0, "detect": 0.0, "pose": 0.0, "retrieve": 0.0, "fit": 0.0}
 
@@ -94,6 +97,7 @@ class Pipeline:
         K_known, source = self._known_intrinsics(options, img)
         categories = self._categories(options.category)
 
+        stage(JobStage.detect)
         t = time.perf_counter()
         hint = None
         if options.bbox is not None:
@@ -106,6 +110,7 @@ class Pipeline:
 
         # the catalog verifies the detector: each proposal's silhouette is searched against the
         # cached views, and the proposals that look most like a catalog model are kept
+        stage(JobStage.pose)
         t = time.perf_counter()
         verified = []
         for inst in instances:
@@ -117,6 +122,8 @@ class Pipeline:
         timings["pose"] += _ms(t)
 
         found: list[ObjectEstimate] = []
+        if verified:
+            stage(JobStage.retrieve)
         for inst, hyps in verified[: options.max_objects]:
             est = self._complete_object(img, inst, hyps, options, K_known, timings)
             if est is not None:
@@ -207,22 +214,23 @@ class Pipeline:
         R_virtual = rot_z(best.inplane) @ view_rotation(a, e, 0.0)
         bbox_orig = _to_original(inst.bbox, img)
         fit = fit_pose(model.hull, R_virtual, bbox_orig, (img.original_width, img.original_height), K_known, cfg)
-        sil_iou = self._silhouette_iou(model.cad_id, fit, inst.mask, img)
+        sil_iou = self.rendered_iou(model.cad_id, fit.T_cam_from_canon, fit.K, inst.mask,
+                                    (img.original_width, img.original_height))
         timings["fit"] += _ms(t)
         return ObjectEstimate(inst, hyps, ranked, rankings, best, model, R_virtual, fit, sil_iou)
 
-    def _silhouette_iou(self, cad_id: str, fit: FitResult, mask: np.ndarray, img: DecodedImage) -> float:
-        """IoU of the fitted model's rendered silhouette with the detected mask (work resolution)."""
-        self._ensure_render_model(cad_id)
-        h, w = mask.shape
-        s = min(1.0, 400.0 / max(h, w))
-        rw, rh = max(1, round(w * s)), max(1, round(h * s))
-        K = fit.K.copy()
-        K[0, :] *= rw / img.original_width
-        K[1, :] *= rh / img.original_height
-        K[0, 2] = (fit.K[0, 2] + 0.5) * rw / img.original_width - 0.5
-        K[1, 2] = (fit.K[1, 2] + 0.5) * rh / img.original_height - 0.5
-        _, depth = self._renderer.render(cad_id, fit.T_cam_from_canon, K, rw, rh, color=False)
+    def rendered_iou(self, cad_id: str, T_cam_from_canon: np.ndarray, K: np.ndarray, mask: np.ndarray,
+                     image_size: tuple[int, int], max_side: int = 400) -> float:
+        """IoU of the model's silhouette rendered at pose/K (for an image of image_size (W, H)) with
+        `mask` (any resolution of that image); rendered at <= max_side px."""
+        self.ensure_render_model(cad_id)
+        W, H = image_size
+        s = min(1.0, max_side / max(W, H))
+        rw, rh = max(1, round(W * s)), max(1, round(H * s))
+        Ks = K.astype(np.float64).copy()
+        Ks[0, 0], Ks[1, 1] = K[0, 0] * rw / W, K[1, 1] * rh / H
+        Ks[0, 2], Ks[1, 2] = (K[0, 2] + 0.5) * rw / W - 0.5, (K[1, 2] + 0.5) * rh / H - 0.5
+        _, depth = self._renderer.render(cad_id, T_cam_from_canon, Ks, rw, rh, color=False)
         m = cv2.resize(mask.astype(np.uint8), (rw, rh), interpolation=cv2.INTER_NEAREST) > 0
         r = depth > 0
         union = np.logical_or(m, r).sum()

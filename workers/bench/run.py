@@ -16,6 +16,7 @@ import numpy as np
 from app.schemas import EstimateOptions, Intrinsics, Scorer
 from cad_store.frames import geodesic_deg
 from workers.bench.make import load_test_set
+from workers.overlay import write_overlay
 from workers.pipeline import Pipeline
 
 
@@ -24,23 +25,6 @@ def _rank(ranked, cad_id: str) -> int | None:
         if c.cad_id == cad_id:
             return k + 1
     return None
-
-
-def _render_iou(pipeline: Pipeline, cad_id: str, T: np.ndarray, K: np.ndarray, gt_mask: np.ndarray) -> float:
-    pipeline._ensure_render_model(cad_id)
-    H, W = gt_mask.shape
-    s = min(1.0, 480.0 / max(H, W))
-    w, h = round(W * s), round(H * s)
-    Ks = K.copy()
-    Ks[0, 0] *= w / W
-    Ks[1, 1] *= h / H
-    Ks[0, 2] = (K[0, 2] + 0.5) * w / W - 0.5
-    Ks[1, 2] = (K[1, 2] + 0.5) * h / H - 0.5
-    _, depth = pipeline._renderer.render(cad_id, T, Ks, w, h, color=False)
-    g = cv2.resize(gt_mask.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
-    r = depth > 0
-    u = np.logical_or(g, r).sum()
-    return float(np.logical_and(g, r).sum() / u) if u else 0.0
 
 
 HINTS = ("none", "bbox", "bbox+category")
@@ -86,11 +70,10 @@ def evaluate(set_dir: Path, pipeline: Pipeline | None = None, limit: int | None 
                 rot_err=geodesic_deg(T_est[:3, :3], T_gt[:3, :3]),
                 t_err=float(np.linalg.norm(T_est[:3, 3] - T_gt[:3, 3])),
                 t_rel=float(np.linalg.norm(T_est[:3, 3] - T_gt[:3, 3]) / np.linalg.norm(T_gt[:3, 3])),
-                mask_iou=_render_iou(pipeline, o.model.cad_id, T_est, o.fit.K, gt_mask),
+                mask_iou=pipeline.rendered_iou(o.model.cad_id, T_est, o.fit.K, gt_mask,
+                                               (gt_mask.shape[1], gt_mask.shape[0]), max_side=480),
             )
             if k < overlays:
-                from app.cli import write_overlay
-
                 write_overlay(pipeline, data, est, overlay_dir / f"{Path(sample['file']).stem}.png")
         records.append(rec)
     return {"records": records, "seconds": time.perf_counter() - t0}

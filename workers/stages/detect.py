@@ -37,6 +37,7 @@ import cv2
 import numpy as np
 
 from app.errors import CadposeError, ErrorCode
+from cad_store.views import mask_bbox
 
 
 @dataclass(frozen=True)
@@ -353,14 +354,6 @@ def clean_mask(mask: np.ndarray, cfg: DetectConfig = DEFAULT_CONFIG) -> np.ndarr
     if small_holes:
         m[np.isin(lab, small_holes)] = 1
     return m.astype(bool)
-
-
-def mask_bbox(mask: np.ndarray) -> tuple[float, float, float, float] | None:
-    """Pixel-edge bbox [x0, y0, x1, y1] of a (H, W) bool mask, or None when empty."""
-    ys, xs = np.nonzero(mask)
-    if len(xs) == 0:
-        return None
-    return (float(xs.min()) - 0.5, float(ys.min()) - 0.5, float(xs.max()) + 0.5, float(ys.max()) + 0.5)
 
 
 def mask_contrast(mask: np.ndarray, p: Proposals) -> float:

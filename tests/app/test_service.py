@@ -1,0 +1,169 @@
+"""The REST service against real Redis (127.0.0.1:6379, DB 14, flushed around each test) with an
+in-process worker on the small test catalog."""
+import io
+import threading
+import time
+
+import pytest
+import redis
+from fastapi.testclient import TestClient
+from PIL import Image
+
+from app.main import create_app
+from app.queue import GROUP, STREAM, JobQueue
+from cad_store.catalog import Catalog
+from tests.scenes import render_scene
+from workers.consumer import Consumer, ConsumerConfig
+
+REDIS_URL = "redis://127.0.0.1:6379/14"
+
+
+@pytest.fixture
+def rds():
+    client = redis.Redis.from_url(REDIS_URL)
+    try:
+        client.ping()
+    except redis.ConnectionError:
+        pytest.skip("no Redis at 127.0.0.1:6379")
+    client.flushdb()
+    yield client
+    client.flushdb()
+
+
+@pytest.fixture
+def api(rds, small_settings):
+    settings = small_settings.model_copy(update={"redis_url": REDIS_URL})
+    return TestClient(create_app(settings))
+
+
+@pytest.fixture(scope="module")
+def van_jpeg(small_settings):
+    catalog = Catalog.from_settings(small_settings)
+    cad_id = {m.name: m.cad_id for m in catalog.list()}["furniture-kit/chairDesk"]
+    return render_scene(catalog, cad_id, 40, 20, 4, seed=1).jpeg(), cad_id
+
+
+def _worker(rds, pipeline, **kw):
+    return Consumer(JobQueue(rds), pipeline, ConsumerConfig(block_ms=100, **kw), name=kw.pop("name", None))
+
+
+def _png(w, h):
+    buf = io.BytesIO()
+    Image.new("RGB", (w, h), (10, 200, 30)).save(buf, "PNG")
+    return buf.getvalue()
+
+
+def test_job_lifecycle(api, rds, small_pipeline, van_jpeg):
+    data, cad_id = van_jpeg
+    r = api.post("/v1/jobs", files={"image": ("van.jpg", data, "image/jpeg")},
+                 data={"intrinsics": '{"fx": 700, "fy": 700, "cx": 399.5, "cy": 299.5}'})
+    assert r.status_code == 202, r.text
+    job = r.json()
+    assert job["status"] == "queued" and job["links"]["self"].endswith(job["job_id"])
+    assert _worker(rds, small_pipeline).run(max_jobs=1) == 1
+    done = api.get(f"/v1/jobs/{job['job_id']}").json()
+    assert done["status"] == "succeeded" and done["stage"] == "done" and done["attempts"] == 1
+    res = done["result"]
+    assert res["intrinsics_source"] == "client" and res["objects"][0]["cad_id"] == cad_id
+    png = api.get(f"/v1/jobs/{job['job_id']}/overlay.png")
+    assert png.status_code == 200 and png.content[:4] == b"\x89PNG"
+    assert rds.exists(f"cadpose:img:{job['job_id']}") == 0  # the upload is gone once done
+    metrics = api.get("/metrics").text
+    assert 'cadpose_jobs_total{status="succeeded"} 1' in metrics
+    assert api.delete(f"/v1/jobs/{job['job_id']}").status_code == 200
+    assert api.get(f"/v1/jobs/{job['job_id']}").json()["error"]["code"] == "not_found"
+
+
+@pytest.mark.parametrize(
+    "files,form,status,code",
+    [
+        ({"image": ("a.jpg", b"just text", "image/jpeg")}, {}, 415, "unsupported_media_type"),
+        ({"image": ("a.png", _png(1, 1), "image/png")}, {}, 422, "image_too_small"),
+        ({"image": ("a.png", _png(400, 300), "image/png")}, {"intrinsics": '{"fx": -1}'}, 422, "invalid_intrinsics"),
+        ({"image": ("a.png", _png(400, 300), "image/png")}, {"bbox": "[1, 2]"}, 422, "invalid_request"),
+        ({}, {}, 422, "invalid_request"),
+    ],
+)
+def test_bad_uploads_refused_before_enqueue(api, rds, files, form, status, code):
+    r = api.post("/v1/jobs", files=files, data=form)
+    assert r.status_code == status and r.json()["error"]["code"] == code
+    assert rds.xlen(STREAM) == 0 if rds.exists(STREAM) else True
+
+
+def test_idempotency_list_and_cancel(api, rds, small_pipeline):
+    img = {"image": ("a.png", _png(400, 300), "image/png")}
+    a = api.post("/v1/jobs", files=img, headers={"Idempotency-Key": "k1"}).json()
+    b = api.post("/v1/jobs", files={"image": ("a.png", _png(400, 300), "image/png")},
+                 headers={"Idempotency-Key": "k1"}).json()
+    assert a["job_id"] == b["job_id"]
+    ids = [api.post("/v1/jobs", files={"image": ("a.png", _png(400, 300), "image/png")}).json()["job_id"]
+           for _ in range(3)]
+    page1 = api.get("/v1/jobs", params={"limit": 2}).json()
+    assert page1["count"] == 2 and page1["next_after"]
+    page2 = api.get("/v1/jobs", params={"limit": 2, "after": page1["next_after"]}).json()
+    assert {j["job_id"] for j in page1["data"] + page2["data"]} == set(ids + [a["job_id"]])
+    assert api.delete(f"/v1/jobs/{ids[0]}").json()["status"] == "cancelled"
+    _worker(rds, small_pipeline).run(max_jobs=4)  # 4 stream entries: 3 + the idempotent one
+    assert api.get(f"/v1/jobs/{ids[0]}").json()["status"] == "cancelled"  # the worker skipped it
+    assert api.get("/v1/jobs", params={"status": "cancelled"}).json()["count"] == 1
+    # grey images hold no catalog object: succeeded with objects = []
+    assert api.get(f"/v1/jobs/{ids[1]}").json()["result"]["objects"] == []
+
+
+def test_sync_estimate_times_out_to_202_then_returns_200(api, rds, small_pipeline):
+    r = api.post("/v1/estimate", params={"timeout_s": 0.2}, files={"image": ("a.png", _png(400, 300), "image/png")})
+    assert r.status_code == 202 and r.json()["status"] == "queued"
+    worker = _worker(rds, small_pipeline)
+    t = threading.Thread(target=worker.run, kwargs={"max_jobs": 2})
+    t.start()
+    r = api.post("/v1/estimate", params={"timeout_s": 30}, files={"image": ("a.png", _png(400, 300), "image/png")})
+    t.join(timeout=60)
+    assert r.status_code == 200 and r.json()["status"] == "succeeded"
+
+
+def test_abandoned_job_is_taken_over_once(api, rds, small_pipeline, van_jpeg):
+    job = api.post("/v1/jobs", files={"image": ("van.jpg", van_jpeg[0], "image/jpeg")}).json()
+    q = JobQueue(rds)
+    q.ensure_group()
+    # worker A takes the entry and dies without acknowledging it
+    taken = rds.xreadgroup(GROUP, "dead-worker", {STREAM: ">"}, count=1)
+    assert taken and rds.xpending(STREAM, GROUP)["pending"] == 1
+    time.sleep(0.3)
+    b = _worker(rds, small_pipeline, visibility_timeout_s=0.2)
+    assert b.run(max_jobs=1) == 1
+    done = api.get(f"/v1/jobs/{job['job_id']}").json()
+    assert done["status"] == "succeeded" and done["attempts"] == 2
+    assert rds.xpending(STREAM, GROUP)["pending"] == 0
+    assert int(rds.hget("cadpose:metrics:jobs", "succeeded")) == 1  # exactly one result
+
+
+def test_auth_on_every_v1_route(rds, small_settings):
+    app = create_app(small_settings.model_copy(update={"redis_url": REDIS_URL, "api_keys": "good,other"}))
+    client = TestClient(app)
+    paths = app.openapi()["paths"]  # every route the app serves (FastAPI nests included routers)
+    v1 = [(m.upper(), p) for p, ops in paths.items() for m in ops if p.startswith("/v1")]
+    assert len(v1) >= 6
+    for method, path in v1:
+        url = path.replace("{job_id}", "job_x")
+        assert client.request(method, url).status_code == 401, (method, path)
+        assert client.request(method, url, headers={"Authorization": "Bearer nope"}).status_code == 403
+    assert client.get("/v1/jobs", headers={"Authorization": "Bearer good"}).status_code == 200
+    assert client.get("/healthz").status_code == 200 and client.get("/metrics").status_code == 200
+
+
+def test_redis_down_is_503_with_retry_after(small_settings):
+    app = create_app(small_settings.model_copy(update={"redis_url": "redis://127.0.0.1:1/0"}))
+    client = TestClient(app)
+    r = client.post("/v1/jobs", files={"image": ("a.png", _png(400, 300), "image/png")})
+    assert r.status_code == 503 and r.json()["error"]["code"] == "queue_unavailable"
+    assert r.headers["Retry-After"]
+    assert client.get("/readyz").status_code == 503 and client.get("/healthz").status_code == 200
+
+
+def test_openapi_document_is_current():
+    import json
+    from pathlib import Path
+
+    committed = json.loads((Path(__file__).parents[2] / "openapi" / "openapi.json").read_text())
+    assert committed == json.loads(json.dumps(create_app().openapi(), sort_keys=True)), \
+        "openapi/openapi.json is stale: run `cadpose openapi`"
