@@ -14,7 +14,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.deps import require_api_key
 from app.errors import CadposeError, ErrorCode
-from app.routes import estimate, health, jobs
+from app.routes import cad_models, estimate, health, jobs
 from app.settings import Settings, get_settings
 
 log = logging.getLogger("cadpose.api")
@@ -56,5 +56,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     auth = [Depends(require_api_key)]
     app.include_router(jobs.router, dependencies=auth)
     app.include_router(estimate.router, dependencies=auth)
+    app.include_router(cad_models.router, dependencies=auth)
     app.include_router(health.router)
     return app

@@ -44,7 +44,7 @@ def _now() -> str:
 
 
 class JobQueue:
-    def __init__(self, client: redis.Redis, job_ttl_s: int = 86400, image_ttl_s: int = 3600, max_depth: int = 10000):
+    def __init__(self, client: redis.Redis, job_ttl_s: int = 86400, image_ttl_s: int = 3600, max_depth: int = 1000):
         self.r = client
         self.job_ttl_s = job_ttl_s
         self.image_ttl_s = image_ttl_s

@@ -39,7 +39,7 @@ class Settings(BaseSettings):
     api_keys: str = Field(default="", description="comma-separated Bearer keys; empty = no auth")
     job_ttl_s: int = 86400  # finished job records are kept this long
     image_ttl_s: int = 3600  # an upload waits at most this long for a worker
-    max_queue_depth: int = 10000  # bounds Redis memory: depth x max_upload_bytes
+    max_queue_depth: int = 1000  # bounds Redis memory: depth x upload size (typical photos: ~3 GB at most)
     visibility_timeout_s: float = 60.0  # a job idle this long in another worker's hands is taken over
     max_attempts: int = 3
     estimate_timeout_s: float = 30.0  # POST /v1/estimate default wait

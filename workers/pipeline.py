@@ -62,14 +62,22 @@ class Pipeline:
         self.config = config
         self.catalog = catalog or Catalog.from_settings(self.settings)
         self.cache = cache or RenderCache(self.settings.cache_dir)
-        self.reload()
         self._renderer = get_renderer()
+        self.reload()
 
     def reload(self) -> int:
-        """Load cache entries of models that became ready since the last call."""
+        """Onboard uploaded models, load those that became ready, drop removed ones.
+        Returns how many models changed."""
         from app.schemas import CadModelStatus
+        from workers.onboard import onboard_pending
 
-        return self.cache.load(self.catalog.list(status=CadModelStatus.ready))
+        onboard_pending(self.catalog, self.cache)
+        ready = self.catalog.list(status=CadModelStatus.ready)
+        gone = set(self.cache.models) - {m.cad_id for m in ready}
+        for cad_id in gone:
+            self.cache.unload(cad_id)
+            self._renderer.drop_model(cad_id)
+        return self.cache.load(ready) + len(gone)
 
     def model_versions(self) -> dict[str, str]:
         return {**MODEL_VERSIONS, "render_cache": self.cache.params.key(), "pipeline": self.config.version()}

@@ -22,6 +22,13 @@ def with_links(job: Job, request: Request) -> Job:
 
 async def submit(request: Request, queue, settings, image, intrinsics, category, max_objects, bbox, idem) -> tuple[Job, bool]:
     options = parse_options(intrinsics, category, max_objects, bbox)
+    if options.category is not None:
+        from cad_store.catalog import Catalog
+
+        known = Catalog.from_settings(settings).categories()
+        if options.category.strip().lower() not in known:
+            raise CadposeError(ErrorCode.unknown_category,
+                               f"category '{options.category}' is not in the catalog; known: {', '.join(known)}")
     data = await read_photo(image, settings)
     job, created = queue.enqueue(data, options, idem)
     return with_links(job, request), created

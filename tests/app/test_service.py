@@ -81,6 +81,7 @@ def test_job_lifecycle(api, rds, small_pipeline, van_jpeg):
         ({"image": ("a.png", _png(1, 1), "image/png")}, {}, 422, "image_too_small"),
         ({"image": ("a.png", _png(400, 300), "image/png")}, {"intrinsics": '{"fx": -1}'}, 422, "invalid_intrinsics"),
         ({"image": ("a.png", _png(400, 300), "image/png")}, {"bbox": "[1, 2]"}, 422, "invalid_request"),
+        ({"image": ("a.png", _png(400, 300), "image/png")}, {"category": "spaceship"}, 422, "unknown_category"),
         ({}, {}, 422, "invalid_request"),
     ],
 )
@@ -144,7 +145,7 @@ def test_auth_on_every_v1_route(rds, small_settings):
     v1 = [(m.upper(), p) for p, ops in paths.items() for m in ops if p.startswith("/v1")]
     assert len(v1) >= 6
     for method, path in v1:
-        url = path.replace("{job_id}", "job_x")
+        url = path.replace("{job_id}", "job_x").replace("{cad_id}", "cad_x")
         assert client.request(method, url).status_code == 401, (method, path)
         assert client.request(method, url, headers={"Authorization": "Bearer nope"}).status_code == 403
     assert client.get("/v1/jobs", headers={"Authorization": "Bearer good"}).status_code == 200
@@ -167,3 +168,32 @@ def test_openapi_document_is_current():
     committed = json.loads((Path(__file__).parents[2] / "openapi" / "openapi.json").read_text())
     assert committed == json.loads(json.dumps(create_app().openapi(), sort_keys=True)), \
         "openapi/openapi.json is stale: run `cadpose openapi`"
+
+
+def test_cad_model_upload_onboarding_and_delete(rds, small_settings, small_pipeline, tmp_path):
+    import trimesh
+
+    from app.settings import Settings
+
+    settings = Settings(data_dir=tmp_path / "data", redis_url=REDIS_URL)
+    client = TestClient(create_app(settings))
+    bad = client.post("/v1/cad-models", files={"file": ("x.obj", b"v 0 0 0\nf 1 2 3\n", "text/plain")},
+                      data={"category": "crate"})
+    assert bad.status_code == 422 and bad.json()["error"]["code"] == "mesh_invalid"
+    box = trimesh.creation.box(extents=(40, 30, 20)).export(file_type="obj").encode()
+    r = client.post("/v1/cad-models", files={"file": ("crate.obj", box, "text/plain")},
+                    data={"category": "Crate", "units": "cm", "name": "crate"})
+    assert r.status_code == 201, r.text
+    info = r.json()
+    assert info["status"] == "pending" and info["category"] == "crate" and info["extents"] == pytest.approx([0.4, 0.3, 0.2])
+    assert client.get(f"/v1/cad-models/{info['cad_id']}/preview.png").status_code == 404
+    from workers.pipeline import Pipeline
+
+    Pipeline(settings=settings)  # a worker starting on this data dir onboards the pending upload
+    got = client.get(f"/v1/cad-models/{info['cad_id']}").json()
+    assert got["status"] == "ready" and got["cached_bins"] == 288
+    png = client.get(f"/v1/cad-models/{info['cad_id']}/preview.png")
+    assert png.status_code == 200 and png.content[:4] == b"\x89PNG"
+    assert client.get("/v1/cad-models").json()["count"] == 1
+    assert client.delete(f"/v1/cad-models/{info['cad_id']}").status_code == 200
+    assert client.get(f"/v1/cad-models/{info['cad_id']}").json()["error"]["code"] == "not_found"
