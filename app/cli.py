@@ -205,7 +205,8 @@ def cmd_bench(args) -> int:
         from workers.bench.run import run_bench
 
         ensure_ready()
-        print(run_bench(Path(args.set), limit=args.limit, overlays=args.overlays, hints=args.hints))
+        print(run_bench(Path(args.set), limit=args.limit, overlays=args.overlays, hints=args.hints,
+                        feature_kind=args.features))
     elif args.action == "cache":
         from workers.bench.cache_bench import cache_bench
 
@@ -278,6 +279,8 @@ def build_parser() -> argparse.ArgumentParser:
     br.add_argument("--overlays", type=int, default=8, help="write this many overlay pictures")
     br.add_argument("--hints", default="none", choices=["none", "bbox", "bbox+category"],
                     help="send the ground-truth box (and category) as client hints, to isolate stages")
+    br.add_argument("--features", choices=["sift", "akaze", "orb_teblid"],
+                    help="use the render cache of this local feature (built if missing) instead of the default")
     bsub.add_parser("cache", help="time the cache build and (category, bin) lookups")
     bf = bsub.add_parser("features", help="compare local features for retrieval")
     bf.add_argument("--categories", default="chair,car")

@@ -136,6 +136,20 @@ def tables(records: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def run_bench(set_dir: Path, limit: int | None = None, overlays: int = 8, hints: str = "none") -> str:
-    out = evaluate(Path(set_dir), limit=limit, overlays=overlays, hints=hints)
-    return f"hints: {hints}\n" + tables(out["records"]) + f"\n\nwall time: {out['seconds']:.0f} s"
+def run_bench(set_dir: Path, limit: int | None = None, overlays: int = 8, hints: str = "none",
+              feature_kind: str | None = None) -> str:
+    """feature_kind: run with the render cache of another local feature (built first if missing)."""
+    pipeline = None
+    if feature_kind is not None:
+        from app.settings import get_settings
+        from cad_store.cache import CacheParams, RenderCache
+        from cad_store.cache_build import build_missing
+        from cad_store.catalog import Catalog
+
+        s = get_settings()
+        params = CacheParams(feature_kind=feature_kind)
+        build_missing(Catalog.from_settings(s), s.cache_dir, params=params)
+        pipeline = Pipeline(cache=RenderCache(s.cache_dir, params))
+    out = evaluate(Path(set_dir), pipeline=pipeline, limit=limit, overlays=overlays, hints=hints)
+    head = f"hints: {hints}" + (f", features: {feature_kind}" if feature_kind else "")
+    return head + "\n" + tables(out["records"]) + f"\n\nwall time: {out['seconds']:.0f} s"
