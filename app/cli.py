@@ -46,7 +46,8 @@ def cmd_worker(args) -> int:
     s = _settings()
     if not s.redis_url:
         raise SystemExit("cadpose worker needs REDIS_URL (cadpose serve starts workers on its embedded Redis)")
-    run_worker(s, config=ConsumerConfig(visibility_timeout_s=s.visibility_timeout_s, max_attempts=s.max_attempts))
+    run_worker(s, config=ConsumerConfig(visibility_timeout_s=s.visibility_timeout_s, max_attempts=s.max_attempts,
+                                        batch=s.worker_batch))
     return 0
 
 

@@ -25,6 +25,7 @@ GROUP = "workers"
 DEAD = "cadpose:dead"
 INDEX = "cadpose:jobs:index"
 FINAL = {JobStatus.succeeded, JobStatus.failed, JobStatus.cancelled}
+STAGE_BUCKETS_MS = (5, 10, 25, 50, 100, 250, 500, 1000, 2500, 5000, 10000)  # Prometheus histogram "le" bounds
 
 
 def job_key(job_id: str) -> str:
@@ -194,8 +195,12 @@ class JobQueue:
             if overlay_png is not None:
                 pipe.set(f"cadpose:overlay:{job_id}", overlay_png, ex=self.job_ttl_s)
             if result is not None:
-                for stage, ms in result.timings_ms.items():
-                    pipe.hincrbyfloat("cadpose:metrics:stage_ms", stage, ms)
+                for stage, ms in result.timings_ms.items():  # histogram: per-bucket counts, sum, count
+                    pipe.hincrbyfloat("cadpose:metrics:stage_ms", f"{stage}|sum", ms)
+                    pipe.hincrby("cadpose:metrics:stage_ms", f"{stage}|count", 1)
+                    for le in STAGE_BUCKETS_MS:
+                        if ms <= le:
+                            pipe.hincrby("cadpose:metrics:stage_ms", f"{stage}|{le}", 1)
             if result is not None:
                 job = job.model_copy(update={"status": JobStatus.succeeded, "stage": JobStage.done, "result": result,
                                              "error": None, "updated_at": _now()})

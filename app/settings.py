@@ -42,6 +42,7 @@ class Settings(BaseSettings):
     max_queue_depth: int = 1000  # bounds Redis memory: depth x upload size (typical photos: ~3 GB at most)
     visibility_timeout_s: float = 60.0  # a job idle this long in another worker's hands is taken over
     max_attempts: int = 3
+    worker_batch: int = 1  # stream entries a worker reads per XREADGROUP
     estimate_timeout_s: float = 30.0  # POST /v1/estimate default wait
 
     @property

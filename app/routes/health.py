@@ -7,6 +7,7 @@ from fastapi.responses import JSONResponse, PlainTextResponse
 
 from app.deps import get_queue
 from app.errors import CadposeError
+from app.queue import STAGE_BUCKETS_MS
 
 router = APIRouter(tags=["health"])
 
@@ -43,10 +44,23 @@ def metrics(request: Request) -> str:
                   "# TYPE cadpose_jobs_total counter"]
         for status, n in sorted(queue.r.hgetall("cadpose:metrics:jobs").items()):
             lines.append(f'cadpose_jobs_total{{status="{status.decode()}"}} {int(n)}')
-        lines.append("# TYPE cadpose_stage_ms_sum counter")
-        for stage, v in sorted(queue.r.hgetall("cadpose:metrics:stage_ms").items()):
-            lines.append(f'cadpose_stage_ms_sum{{stage="{stage.decode()}"}} {float(v):.1f}')
+        lines += _stage_histograms(queue.r.hgetall("cadpose:metrics:stage_ms"))
         lines += ["# TYPE cadpose_up gauge", "cadpose_up 1"]
     except (redis.RedisError, CadposeError):
         lines += ["# TYPE cadpose_up gauge", "cadpose_up 0"]
     return "\n".join(lines) + "\n"
+
+
+def _stage_histograms(raw: dict) -> list[str]:
+    """Redis hash {"stage|le": count, "stage|sum": ms, "stage|count": n} -> Prometheus histogram lines."""
+    vals = {k.decode(): float(v) for k, v in raw.items()}
+    stages = sorted({k.split("|")[0] for k in vals})
+    lines = ["# HELP cadpose_stage_ms Per-job stage latency in milliseconds.", "# TYPE cadpose_stage_ms histogram"]
+    for st in stages:
+        for le in STAGE_BUCKETS_MS:
+            lines.append(f'cadpose_stage_ms_bucket{{stage="{st}",le="{le}"}} {int(vals.get(f"{st}|{le}", 0))}')
+        n = int(vals.get(f"{st}|count", 0))
+        lines.append(f'cadpose_stage_ms_bucket{{stage="{st}",le="+Inf"}} {n}')
+        lines.append(f'cadpose_stage_ms_sum{{stage="{st}"}} {vals.get(f"{st}|sum", 0.0):.1f}')
+        lines.append(f'cadpose_stage_ms_count{{stage="{st}"}} {n}')
+    return lines

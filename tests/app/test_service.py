@@ -70,6 +70,7 @@ def test_job_lifecycle(api, rds, small_pipeline, van_jpeg):
     assert rds.exists(f"cadpose:img:{job['job_id']}") == 0  # the upload is gone once done
     metrics = api.get("/metrics").text
     assert 'cadpose_jobs_total{status="succeeded"} 1' in metrics
+    assert 'cadpose_stage_ms_count{stage="total"} 1' in metrics and 'le="+Inf"' in metrics
     assert api.delete(f"/v1/jobs/{job['job_id']}").status_code == 200
     assert api.get(f"/v1/jobs/{job['job_id']}").json()["error"]["code"] == "not_found"
 
@@ -107,6 +108,8 @@ def test_idempotency_list_and_cancel(api, rds, small_pipeline):
     _worker(rds, small_pipeline).run(max_jobs=4)  # 4 stream entries: 3 + the idempotent one
     assert api.get(f"/v1/jobs/{ids[0]}").json()["status"] == "cancelled"  # the worker skipped it
     assert api.get("/v1/jobs", params={"status": "cancelled"}).json()["count"] == 1
+    assert api.get("/v1/jobs", params={"since": "2999-01-01T00:00:00Z"}).json()["count"] == 0
+    assert api.get("/v1/jobs", params={"since": "2000-01-01T00:00:00Z"}).json()["count"] == 4
     # grey images hold no catalog object: succeeded with objects = []
     assert api.get(f"/v1/jobs/{ids[1]}").json()["result"]["objects"] == []
 
