@@ -186,14 +186,14 @@ class JobQueue:
     def image(self, job_id: str) -> bytes | None:
         return self.r.get(image_key(job_id))
 
-    def finish(self, job_id: str, entry_id, result: Result | None = None, error: ErrorBody | None = None,
-               overlay_png: bytes | None = None) -> None:
+    def store_overlay(self, job_id: str, png: bytes) -> None:
+        self.r.set(f"cadpose:overlay:{job_id}", png, ex=self.job_ttl_s)
+
+    def finish(self, job_id: str, entry_id, result: Result | None = None, error: ErrorBody | None = None) -> None:
         """Store the outcome and XACK in one transaction; a finished job is never rewritten."""
         job = self.get(job_id)
         pipe = self.r.pipeline()
         if job.status not in FINAL:
-            if overlay_png is not None:
-                pipe.set(f"cadpose:overlay:{job_id}", overlay_png, ex=self.job_ttl_s)
             if result is not None:
                 for stage, ms in result.timings_ms.items():  # histogram: per-bucket counts, sum, count
                     pipe.hincrbyfloat("cadpose:metrics:stage_ms", f"{stage}|sum", ms)

@@ -137,8 +137,11 @@ class Consumer:
                 self._publish_catalog()
             est = self.pipeline.estimate_detailed(data, msg.options,
                                                   on_stage=lambda s: self.queue.set_stage(msg.job_id, s))
+            self.queue.finish(msg.job_id, entry_id, result=est.result)
+            # the picture comes after the result: clients polling for the pose do not wait ~90 ms for it
             overlay = self._overlay_png(data, est)
-            self.queue.finish(msg.job_id, entry_id, result=est.result, overlay_png=overlay)
+            if overlay is not None:
+                self.queue.store_overlay(msg.job_id, overlay)
         except CadposeError as err:
             self._fail(msg.job_id, entry_id, err.code.value, err.message)
         except redis.RedisError:
@@ -162,8 +165,8 @@ class Consumer:
 
             from workers.overlay import overlay_image
 
-            ok, buf = cv2.imencode(".png", cv2.cvtColor(overlay_image(self.pipeline, data, est, max_side=1024),
-                                                        cv2.COLOR_RGB2BGR))
+            picture = overlay_image(self.pipeline, data, est, max_side=800)  # a preview, not a deliverable
+            ok, buf = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 1])
             return buf.tobytes() if ok else None
         except Exception:  # a picture must never fail the job
             log.exception("overlay failed")

@@ -79,5 +79,7 @@ def get_overlay(job_id: str, queue: QueueDep) -> Response:
     job = queue.get(job_id)
     png = queue.r.get(f"cadpose:overlay:{job_id}")
     if png is None:
-        raise CadposeError(ErrorCode.not_found, f"job '{job_id}' is {job.status.value}; its overlay exists once it succeeds")
+        why = "it is rendered just after the result; retry in a moment" if job.status.value == "succeeded" else \
+            "its overlay exists once it succeeds"
+        raise CadposeError(ErrorCode.not_found, f"job '{job_id}' is {job.status.value}; {why}")
     return Response(png, media_type="image/png")
