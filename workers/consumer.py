@@ -191,7 +191,7 @@ def run_worker(settings, max_jobs: int | None = None, config: ConsumerConfig = C
     while not consumer.stopping.is_set():
         try:
             return consumer.run(max_jobs)
-        except redis.ConnectionError:
-            log.warning("Redis unreachable; retrying in 2 s")
+        except redis.RedisError as exc:  # lost or restarted Redis: keep the worker alive and retry
+            log.warning("Redis error (%s); retrying in 2 s", exc)
             consumer.stopping.wait(2)
     return 0
