@@ -44,3 +44,19 @@ def small_pipeline(small_settings):
     from workers.pipeline import Pipeline
 
     return Pipeline(settings=small_settings)
+
+
+@pytest.fixture
+def redis_db(request):
+    """A real Redis DB (index from the test module's REDIS_DB, default 14), flushed around the test."""
+    import redis
+
+    url = f"redis://127.0.0.1:6379/{getattr(request.module, 'REDIS_DB', 14)}"
+    client = redis.Redis.from_url(url)
+    try:
+        client.ping()
+    except redis.ConnectionError:
+        pytest.skip("no Redis at 127.0.0.1:6379")
+    client.flushdb()
+    yield client
+    client.flushdb()

@@ -36,7 +36,7 @@ def overlay_image(pipeline, data: bytes, est, max_side: int = 1600) -> np.ndarra
     """An Estimate (workers.pipeline) drawn over its photo -> (h, w, 3) uint8 RGB, long side <= max_side."""
     from workers.stages.decode import decode_image
 
-    img = decode_image(data, pipeline.settings)
+    img = est.image if est.image is not None else decode_image(data, pipeline.settings)
     rgb = img.rgb
     if max(rgb.shape[:2]) > max_side:
         f = max_side / max(rgb.shape[:2])

@@ -14,6 +14,7 @@ import numpy as np
 from app.errors import CadposeError, ErrorCode
 from app.schemas import EstimateOptions, ImageSize, Intrinsics, JobStage, Result
 from app.settings import Settings, get_settings
+from cad_store.bins import view_angles
 from cad_store.cache import ModelViews, RenderCache
 from cad_store.catalog import Catalog
 from cad_store.frames import rot_z, view_rotation
@@ -48,6 +49,7 @@ class ObjectEstimate:
 class Estimate:
     result: Result
     objects: list[ObjectEstimate] = field(default_factory=list)
+    image: DecodedImage | None = None  # the decoded photo (overlays reuse it)
 
 
 class Pipeline:
@@ -158,7 +160,7 @@ class Pipeline:
             timings_ms={k: round(v, 2) for k, v in timings.items()},
             model_versions=self.model_versions(),
         )
-        return Estimate(result, found)
+        return Estimate(result, found, img)
 
     # -- helpers -----------------------------------------------------------------------------
     def _known_intrinsics(self, options: EstimateOptions, img: DecodedImage):
@@ -218,7 +220,7 @@ class Pipeline:
         model = self.cache.models[best.cad_id]
 
         t = time.perf_counter()
-        a, e = _view_angles(best.view)
+        a, e = view_angles(best.view)
         R_virtual = rot_z(best.inplane) @ view_rotation(a, e, 0.0)
         bbox_orig = _to_original(inst.bbox, img)
         fit = fit_pose(model.hull, R_virtual, bbox_orig, (img.original_width, img.original_height), K_known, cfg)
@@ -247,18 +249,12 @@ class Pipeline:
     def _assemble(self, img: DecodedImage, o: ObjectEstimate, options: EstimateOptions):
         mask_orig = cv2.resize(o.instance.mask.astype(np.uint8), (img.original_width, img.original_height),
                                interpolation=cv2.INTER_NEAREST) > 0
-        a, e = _view_angles(o.best.view)
+        a, e = view_angles(o.best.view)
         return assemble_object(
             o.best, o.ranked, options.scorer, o.fit.T_cam_from_canon, o.model.T_canon_from_model,
             (a, e, o.best.inplane), _to_original(o.instance.bbox, img), mask_orig,
             score=o.best.score(options.scorer), confidence=o.silhouette_iou, silhouette_iou=o.silhouette_iou,
         )
-
-
-def _view_angles(view: int) -> tuple[float, float]:
-    from cad_store.bins import view_angles
-
-    return view_angles(view)
 
 
 def _to_original(bbox, img: DecodedImage) -> tuple[float, float, float, float]:

@@ -15,19 +15,13 @@ from cad_store.catalog import Catalog
 from tests.scenes import render_scene
 from workers.consumer import Consumer, ConsumerConfig
 
-REDIS_URL = "redis://127.0.0.1:6379/14"
+REDIS_DB = 14
+REDIS_URL = f"redis://127.0.0.1:6379/{REDIS_DB}"
 
 
 @pytest.fixture
-def rds():
-    client = redis.Redis.from_url(REDIS_URL)
-    try:
-        client.ping()
-    except redis.ConnectionError:
-        pytest.skip("no Redis at 127.0.0.1:6379")
-    client.flushdb()
-    yield client
-    client.flushdb()
+def rds(redis_db):
+    return redis_db
 
 
 @pytest.fixture
@@ -89,7 +83,7 @@ def test_job_lifecycle(api, rds, small_pipeline, van_jpeg):
 def test_bad_uploads_refused_before_enqueue(api, rds, files, form, status, code):
     r = api.post("/v1/jobs", files=files, data=form)
     assert r.status_code == status and r.json()["error"]["code"] == code
-    assert rds.xlen(STREAM) == 0 if rds.exists(STREAM) else True
+    assert not rds.exists(STREAM) or rds.xlen(STREAM) == 0
 
 
 def test_idempotency_list_and_cancel(api, rds, small_pipeline):

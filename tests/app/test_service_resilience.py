@@ -16,19 +16,13 @@ from cad_store.catalog import Catalog
 from tests.scenes import render_scene
 from workers.consumer import Consumer, ConsumerConfig
 
-REDIS_URL = "redis://127.0.0.1:6379/13"
+REDIS_DB = 13
+REDIS_URL = f"redis://127.0.0.1:6379/{REDIS_DB}"
 
 
 @pytest.fixture
-def rds():
-    client = redis.Redis.from_url(REDIS_URL)
-    try:
-        client.ping()
-    except redis.ConnectionError:
-        pytest.skip("no Redis at 127.0.0.1:6379")
-    client.flushdb()
-    yield client
-    client.flushdb()
+def rds(redis_db):
+    return redis_db
 
 
 def test_sigkilled_worker_job_completes_on_another_exactly_once(rds, small_settings, small_pipeline):

@@ -56,15 +56,18 @@ class SilhouetteIndex:
         return flat // bins.N_VIEWS, flat % bins.N_VIEWS
 
 
-_INDEX: dict[tuple, SilhouetteIndex] = {}
+_INDEX: dict[tuple, tuple[tuple, SilhouetteIndex]] = {}
 
 
 def silhouette_index(cache: RenderCache, categories: list[str]) -> SilhouetteIndex:
-    """Built once per (cache, category set, loaded models) and reused by every job."""
-    key = (id(cache), tuple(sorted(categories)), tuple(sorted(m.cad_id for c in categories for m in cache.category_models(c))))
-    if key not in _INDEX:
-        _INDEX[key] = SilhouetteIndex(cache, sorted(categories))
-    return _INDEX[key]
+    """Built once per (cache, category set) and reused by every job; rebuilt (replacing the old
+    one, so memory stays bounded) when that category set's models change."""
+    cats = tuple(sorted(categories))
+    models = tuple(m.cad_id for c in cats for m in cache.category_models(c))
+    key = (id(cache), cats)
+    if key not in _INDEX or _INDEX[key][0] != models:
+        _INDEX[key] = (models, SilhouetteIndex(cache, list(cats)))
+    return _INDEX[key][1]
 
 
 def estimate_rotation(
