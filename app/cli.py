@@ -202,12 +202,35 @@ def cmd_bench(args) -> int:
         ensure_ready()
         make_test_set(_catalog(), Path(args.out), n=args.n, seed=args.seed)
         print(f"test set written to {args.out}")
+    elif args.action == "make-multi":
+        from workers.bench.make_multi import make_multi_set
+
+        ensure_ready()
+        make_multi_set(_catalog(), Path(args.out), n=args.n, seed=args.seed)
+        print(f"multi-object test set written to {args.out}")
+    elif args.action == "detect":
+        from workers.bench.detect_eval import evaluate_detector
+        from workers.stages.detect import make_detector
+
+        s = _settings().model_copy(update={"detector": args.detector, "detector_weights": args.weights})
+        evaluate_detector(Path(args.set), make_detector(s), limit=args.limit, hint=not args.no_hint)
+    elif args.action == "pose":
+        from workers.bench.pose_eval import evaluate_pose, format_pose_table
+        from workers.stages.pose_net import PoseNetStage, default_weights
+
+        paths = args.weights or [str(default_weights())]
+        stages = {Path(p).stem: PoseNetStage(p, device=_settings().device) for p in paths}
+        print(format_pose_table(evaluate_pose(Path(args.set), stages, limit=args.limit)))
+    elif args.action == "gpu":
+        from workers.bench.gpu_pose import gpu_pose_bench
+
+        gpu_pose_bench()
     elif args.action == "run":
         from workers.bench.run import run_bench
 
         ensure_ready()
         print(run_bench(Path(args.set), limit=args.limit, overlays=args.overlays, hints=args.hints,
-                        feature_kind=args.features))
+                        feature_kind=args.features, detector=args.detector, prior=not args.no_prior))
     elif args.action == "cache":
         from workers.bench.cache_bench import cache_bench
 
@@ -216,6 +239,36 @@ def cmd_bench(args) -> int:
         from workers.bench.features_compare import compare_features
 
         print(compare_features(tuple(args.categories.split(",")), n=args.n))
+    return 0
+
+
+# -- training ------------------------------------------------------------------------------------
+def cmd_train(args) -> int:
+    from workers.training.loop import TrainParams
+    from workers.training.sprites import SpriteParams
+
+    s = _settings()
+    sprites = SpriteParams(per_model=args.sprites_per_model)
+    params = TrainParams(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed, workers=args.loader_workers)
+    if args.what == "detector":
+        from workers.nets.segnet import SegNetConfig
+        from workers.training.train_detector import train_detector
+
+        ensure_ready()
+        out = Path(args.out) if args.out else s.data_dir / "train" / "segnet.safetensors"
+        path = train_detector(_catalog(), out, s.data_dir / "train" / "sprites", params, sprite_params=sprites,
+                              net=SegNetConfig(backbone=args.backbone), resume=not args.no_resume,
+                              backbone_weights=args.backbone_weights)
+    else:
+        from workers.nets.posenet import PoseNetConfig
+        from workers.training.train_pose import train_pose
+
+        ensure_ready()
+        out = Path(args.out) if args.out else s.data_dir / "train" / f"posenet-{args.variant}.safetensors"
+        path = train_pose(_catalog(), out, s.data_dir / "train" / "sprites", params,
+                          PoseNetConfig(backbone=args.backbone, variant=args.variant), sprite_params=sprites,
+                          resume=not args.no_resume, backbone_weights=args.backbone_weights)
+    print(f"weights written to {path}")
     return 0
 
 
@@ -268,12 +321,53 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--quiet", action="store_true")
     e.set_defaults(func=cmd_estimate)
 
+    t = sub.add_parser("train", help="train a network on scenes rendered from the catalog")
+    tsub = t.add_subparsers(dest="what", required=True)
+    td = tsub.add_parser("detector", help="SegNet, the embedded detector (progress bar, checkpoints, resume)")
+    td.add_argument("--backbone", default="mobilenet_v3_small", choices=["mobilenet_v3_small", "mobilenet_v3_large"])
+    tp = tsub.add_parser("pose", help="PoseNet, the rotation network (progress bar, checkpoints, resume)")
+    tp.add_argument("--backbone", default="mobilenet_v3_small",
+                    choices=["mobilenet_v3_small", "mobilenet_v3_large", "resnet18", "resnet50"])
+    tp.add_argument("--variant", default="proposed", choices=["baseline", "vuf", "vuf_gce", "vuf_full", "proposed"])
+    for sp, steps, batch in ((td, 4500, 16), (tp, 4000, 32)):
+        sp.add_argument("--out", help="weights file (default: under <data dir>/train/)")
+        sp.add_argument("--steps", type=int, default=steps)
+        sp.add_argument("--batch", type=int, default=batch)
+        sp.add_argument("--lr", type=float, default=2e-3)
+        sp.add_argument("--seed", type=int, default=0)
+        sp.add_argument("--backbone-weights", help="torchvision-format backbone state dict to start from (file path)")
+        sp.add_argument("--sprites-per-model", type=int, default=96)
+        sp.add_argument("--loader-workers", type=int, default=1)
+        sp.add_argument("--no-resume", action="store_true", help="start over even if a resume checkpoint exists")
+    t.set_defaults(func=cmd_train)
+
+    ep = sub.add_parser("eval-pose", help="= bench pose: rotation network alone, Table 1 / Table 10 layout")
+    ep.add_argument("--set", default="out/bench/default")
+    ep.add_argument("--weights", nargs="*", help="PoseNet weights files, one table row each (default: shipped)")
+    ep.add_argument("--limit", type=int)
+    ep.set_defaults(func=cmd_bench, action="pose")
+
     b = sub.add_parser("bench", help="the yardstick")
     bsub = b.add_subparsers(dest="action", required=True)
     bm = bsub.add_parser("make", help="render the seeded test set")
     bm.add_argument("--out", default="out/bench/default")
     bm.add_argument("--n", type=int, default=300)
     bm.add_argument("--seed", type=int, default=0)
+    bmm = bsub.add_parser("make-multi", help="render the multi-object test set (2-3 overlapping objects)")
+    bmm.add_argument("--out", default="out/bench/multi")
+    bmm.add_argument("--n", type=int, default=100)
+    bmm.add_argument("--seed", type=int, default=0)
+    bd = bsub.add_parser("detect", help="detector alone: recall, precision, mask IoU, category, latency")
+    bd.add_argument("--set", default="out/bench/default")
+    bd.add_argument("--detector", default="net", choices=["net", "maskrcnn", "classical"])
+    bd.add_argument("--weights", help="weights file (default: the shipped one for net)")
+    bd.add_argument("--limit", type=int)
+    bd.add_argument("--no-hint", action="store_true", help="skip the client-bbox pass")
+    bp = bsub.add_parser("pose", help="rotation network alone (GT boxes): Acc30 / MedErr per category")
+    bp.add_argument("--set", default="out/bench/default")
+    bp.add_argument("--weights", nargs="*", help="PoseNet weights files, one table row each (default: shipped)")
+    bp.add_argument("--limit", type=int)
+    bsub.add_parser("gpu", help="rotation network on CUDA: training img/s, latency at batch 1 and 64 (fp16)")
     br = bsub.add_parser("run", help="run estimate on the test set and print the tables")
     br.add_argument("--set", default="out/bench/default")
     br.add_argument("--limit", type=int)
@@ -282,6 +376,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="send the ground-truth box (and category) as client hints, to isolate stages")
     br.add_argument("--features", choices=["sift", "akaze", "orb_teblid"],
                     help="use the render cache of this local feature (built if missing) instead of the default")
+    br.add_argument("--detector", choices=["net", "maskrcnn", "classical"], help="instead of CADPOSE_DETECTOR")
+    br.add_argument("--no-prior", action="store_true", help="full rotation search even with the rotation network")
     bsub.add_parser("cache", help="time the cache build and (category, bin) lookups")
     bf = bsub.add_parser("features", help="compare local features for retrieval")
     bf.add_argument("--categories", default="chair,car")

@@ -35,6 +35,14 @@ class Settings(BaseSettings):
     # Default catalog seeded into an empty data dir.
     seed_default_catalog: bool = True
     device: str = Field(default="auto", description="auto | cpu | cuda")
+    # Detection (workers/stages/detect.py).
+    detector: str = Field(default="net", description="net | maskrcnn | classical")
+    detector_weights: Path | None = Field(
+        default=None, description="weights file of the detector (default for net: the shipped SegNet checkpoint)")
+    detector_refine: bool = Field(
+        default=True, description="net: GrabCut re-segments each SegNet box (tighter masks, ~+45 ms per object)")
+    pose_weights: Path | None = Field(
+        default=None, description="rotation network weights (default: the shipped PoseNet checkpoint, if present)")
     # Service and queue.
     api_keys: str = Field(default="", description="comma-separated Bearer keys; empty = no auth")
     job_ttl_s: int = 86400  # finished job records are kept this long

@@ -32,6 +32,11 @@ def bbox_crop_affine(bbox, size: int, margin: float = BBOX_MARGIN) -> np.ndarray
     return np.array([[s, 0, -(cx - side / 2) * s - 0.5], [0, s, -(cy - side / 2) * s - 0.5]], dtype=np.float64)
 
 
+def bbox_crop(img: np.ndarray, bbox, size: int, margin: float = BBOX_MARGIN) -> np.ndarray:
+    """The size x size bbox crop of img (the rotation network's input for a detection)."""
+    return warp(img, bbox_crop_affine(bbox, size, margin), size)
+
+
 def silhouette_frame(mask: np.ndarray) -> tuple[np.ndarray, float]:
     """(H, W) bool -> (centroid (2,) pixels, enclosing radius about it in pixels)."""
     ys, xs = np.nonzero(mask)

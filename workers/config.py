@@ -10,6 +10,7 @@ import json
 class PipelineConfig:
     # detect
     detect_candidates: int = 3  # proposals verified against the catalog's silhouettes (no client bbox)
+    detector_category_min: float = 0.2  # search a category the detector gives at least this probability
     # pose (rotation search over cached silhouettes)
     coarse_inplane_step: float = 15.0  # degrees; query silhouettes rotated over the full circle
     inplane_range: float = 180.0  # search |inplane| <= this (photos are mostly upright; 180 = all)
@@ -20,6 +21,12 @@ class PipelineConfig:
     max_categories: int = 2  # ... at most this many (local features then decide between them)
     own_views: int = 2  # per model: its best silhouette views, checked by features to pick the category
     feature_category: bool = False  # category = best SM-AT over every model at its own views (measured: no gain yet)
+    # rotation network prior (workers/stages/pose_net.py)
+    pose_prior: bool = True  # use the network's top bins when its weights are present
+    prior_top_bins: int = 4  # (azimuth, elevation) bins taken from the network ...
+    prior_radius: int = 1  # ... each with its neighbours within this many bins
+    prior_min_mass: float = 0.5  # top bins holding less probability than this: full search
+    prior_inplane_range: float = 30.0  # degrees around the network's in-plane angle
     # retrieve (SM-AT / SM-NI)
     hypotheses: int = 3  # distinct chosen views whose neighbours are searched
     neighbour_radius: int = 1

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -22,12 +23,12 @@ from cad_store.render import get_renderer
 from workers.config import DEFAULT_CONFIG, PipelineConfig
 from workers.stages.assemble import assemble_object
 from workers.stages.decode import DecodedImage, decode_image
-from workers.stages.detect import Instance, detect
+from workers.stages.detect import Detector, Instance, make_detector
 from workers.stages.fit import FitResult, fit_pose
 from workers.stages.pose import RotationHypothesis, estimate_rotation
 from workers.stages.retrieve import CandidateScore, category_evidence, make_query, retrieve
 
-MODEL_VERSIONS = {"detector": "classical-saliency-grabcut-1", "pose": "silhouette-search-1"}
+MODEL_VERSIONS = {"pose": "silhouette-search-1"}
 
 
 @dataclass
@@ -59,9 +60,13 @@ class Pipeline:
         config: PipelineConfig = DEFAULT_CONFIG,
         catalog: Catalog | None = None,
         cache: RenderCache | None = None,
+        detector: Detector | None = None,
     ):
         self.settings = settings or get_settings()
+        # networks first: torchvision must be imported before the renderer's EGL context exists
+        self.detector = detector or make_detector(self.settings)
         self.config = config
+        self.pose_net = self._load_pose_net()
         self.catalog = catalog or Catalog.from_settings(self.settings)
         self.cache = cache or RenderCache(self.settings.cache_dir)
         self._renderer = get_renderer()
@@ -81,8 +86,22 @@ class Pipeline:
             self._renderer.drop_model(cad_id)
         return self.cache.load(ready) + len(gone)
 
+    def _load_pose_net(self):
+        """The rotation network when its weights exist (CADPOSE_POSE_WEIGHTS or the shipped file)."""
+        from workers.stages.pose_net import PoseNetStage, default_weights
+
+        if not self.config.pose_prior:
+            return None
+        path = self.settings.pose_weights or default_weights()
+        if not Path(path).is_file():
+            if self.settings.pose_weights:
+                raise FileNotFoundError(f"CADPOSE_POSE_WEIGHTS: no file at {path}")
+            return None
+        return PoseNetStage(path, device=self.settings.device)
+
     def model_versions(self) -> dict[str, str]:
-        return {**MODEL_VERSIONS, "render_cache": self.cache.params.key(), "pipeline": self.config.version()}
+        pose = MODEL_VERSIONS["pose"] + (f"+prior-{self.pose_net.version}" if self.pose_net else "")
+        return {**MODEL_VERSIONS, "pose": pose, "detector": self.detector.version, "render_cache": self.cache.params.key(), "pipeline": self.config.version()}
 
     def ensure_render_model(self, cad_id: str) -> None:
         """Register the model's mesh with this process's renderer (once)."""
@@ -115,7 +134,7 @@ class Pipeline:
             sx, sy = img.scale_x, img.scale_y  # pixel-edge coordinates: x' = (x + 0.5) s - 0.5
             hint = ((x0 + 0.5) * sx - 0.5, (y0 + 0.5) * sy - 0.5, (x1 + 0.5) * sx - 0.5, (y1 + 0.5) * sy - 0.5)
         n = options.max_objects if hint else max(options.max_objects, self.config.detect_candidates)
-        instances = detect(img.rgb, max_objects=n, hint_bbox=hint)
+        instances = self.detector.detect(img.rgb, max_objects=n, hint_bbox=hint)
         timings["detect"] = _ms(t)
 
         # the catalog verifies the detector: each proposal's silhouette is searched against the
@@ -124,7 +143,8 @@ class Pipeline:
         t = time.perf_counter()
         verified = []
         for inst in instances:
-            hyps = estimate_rotation(inst.mask, self.cache, categories, self.config)
+            cats = categories if options.category else self._detected_categories(inst, categories)
+            hyps = estimate_rotation(inst.mask, self.cache, cats, self.config, self._view_prior(img.rgb, inst))
             if hyps and hyps[0].iou >= self.config.min_silhouette_iou:
                 verified.append((inst, hyps))
         # silhouette agreement alone favours boxy background regions; weigh in the objectness
@@ -191,6 +211,28 @@ class Pipeline:
         if slug not in available:
             raise CadposeError(ErrorCode.unknown_category, f"category '{hint}' is not in the catalog; known: {', '.join(available)}")
         return [slug]
+
+    def _view_prior(self, rgb: np.ndarray, inst: Instance):
+        """The rotation network's view prior for this instance; None (full search) without the
+        network or when its top bins are not confident enough."""
+        if self.pose_net is None:
+            return None
+        cfg = self.config
+        prior = self.pose_net.predict(rgb, inst.bbox, cfg.prior_top_bins, cfg.prior_radius)
+        return prior if prior.mass >= cfg.prior_min_mass else None
+
+    def _detected_categories(self, inst: Instance, available: list[str]) -> list[str]:
+        """The categories worth searching for this instance: the detector's likely ones (prob >=
+        detector_category_min, best first, at most max_categories) plus every category the
+        detector cannot name (models uploaded later); all of them when it has no opinion."""
+        probs = inst.category_probs or ({inst.category: 1.0} if inst.category else None)
+        if not probs:
+            return available
+        cfg = self.config
+        vocab = set(getattr(self.detector, "categories", None) or probs)
+        known = [c for c in sorted(probs, key=lambda c: -probs[c]) if c in available]
+        likely = [c for c in known if probs[c] >= cfg.detector_category_min][: cfg.max_categories] or known[:1]
+        return likely + [c for c in available if c not in vocab]
 
     def _complete_object(self, img, inst: Instance, hyps, options, K_known, timings) -> ObjectEstimate | None:
         """Retrieve and fit one verified object (hyps: its rotation hypotheses, best first)."""

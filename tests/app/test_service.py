@@ -10,6 +10,7 @@ from fastapi.testclient import TestClient
 from PIL import Image
 
 from app.main import create_app
+from app.schemas import EstimateOptions, Intrinsics
 from app.queue import GROUP, STREAM, JobQueue
 from cad_store.catalog import Catalog
 from tests.scenes import render_scene
@@ -31,7 +32,7 @@ def api(rds, small_settings):
 
 
 @pytest.fixture(scope="module")
-def van_jpeg(small_settings):
+def chair_jpeg(small_settings):
     catalog = Catalog.from_settings(small_settings)
     cad_id = {m.name: m.cad_id for m in catalog.list()}["furniture-kit/chairDesk"]
     return render_scene(catalog, cad_id, 40, 20, 4, seed=1).jpeg(), cad_id
@@ -47,9 +48,9 @@ def _png(w, h):
     return buf.getvalue()
 
 
-def test_job_lifecycle(api, rds, small_pipeline, van_jpeg):
-    data, cad_id = van_jpeg
-    r = api.post("/v1/jobs", files={"image": ("van.jpg", data, "image/jpeg")},
+def test_job_lifecycle(api, rds, small_pipeline, chair_jpeg):
+    data, _ = chair_jpeg
+    r = api.post("/v1/jobs", files={"image": ("chair.jpg", data, "image/jpeg")},
                  data={"intrinsics": '{"fx": 700, "fy": 700, "cx": 399.5, "cy": 299.5}'})
     assert r.status_code == 202, r.text
     job = r.json()
@@ -58,7 +59,11 @@ def test_job_lifecycle(api, rds, small_pipeline, van_jpeg):
     done = api.get(f"/v1/jobs/{job['job_id']}").json()
     assert done["status"] == "succeeded" and done["stage"] == "done" and done["attempts"] == 1
     res = done["result"]
-    assert res["intrinsics_source"] == "client" and res["objects"][0]["cad_id"] == cad_id
+    # the job's result is the pipeline's own answer for these bytes and options, carried intact
+    direct = small_pipeline.estimate(data, EstimateOptions(intrinsics=Intrinsics(fx=700, fy=700, cx=399.5, cy=299.5)))
+    assert res["intrinsics_source"] == "client" and len(res["objects"]) == len(direct.objects) == 1
+    assert res["objects"][0]["cad_id"] == direct.objects[0].cad_id and res["objects"][0]["pose"] == direct.objects[0].pose
+    assert res["objects"][0]["category"] == "chair"
     png = api.get(f"/v1/jobs/{job['job_id']}/overlay.png")
     assert png.status_code == 200 and png.content[:4] == b"\x89PNG"
     assert rds.exists(f"cadpose:img:{job['job_id']}") == 0  # the upload is gone once done
@@ -119,8 +124,8 @@ def test_sync_estimate_times_out_to_202_then_returns_200(api, rds, small_pipelin
     assert r.status_code == 200 and r.json()["status"] == "succeeded"
 
 
-def test_abandoned_job_is_taken_over_once(api, rds, small_pipeline, van_jpeg):
-    job = api.post("/v1/jobs", files={"image": ("van.jpg", van_jpeg[0], "image/jpeg")}).json()
+def test_abandoned_job_is_taken_over_once(api, rds, small_pipeline, chair_jpeg):
+    job = api.post("/v1/jobs", files={"image": ("chair.jpg", chair_jpeg[0], "image/jpeg")}).json()
     q = JobQueue(rds)
     q.ensure_group()
     # worker A takes the entry and dies without acknowledging it

@@ -8,7 +8,8 @@ import pytest
 from app.errors import CadposeError
 from workers.bench.detect_eval import box_iou, enlarge, mask_iou
 from workers.bench.make import load_test_set, make_test_set
-from workers.stages.detect import DEFAULT_CONFIG, Instance, detect
+from workers.stages.detect import Instance
+from workers.stages.detect_classical import DEFAULT_CONFIG, detect
 
 CATEGORIES = {"chair", "car", "bottle"}
 SEED, N = 5, 8

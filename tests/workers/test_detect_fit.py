@@ -9,7 +9,7 @@ import pytest
 from workers.bench.detect_eval import box_iou
 from workers.bench.detect_fit import fit_detector, format_weights
 from workers.bench.make import load_test_set, make_test_set
-from workers.stages.detect import DEFAULT_CONFIG, DetectConfig, proposal_maps, ranked_candidates
+from workers.stages.detect_classical import DEFAULT_CONFIG, DetectConfig, proposal_maps, ranked_candidates
 
 SEED, N = 7, 12
 

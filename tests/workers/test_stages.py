@@ -40,6 +40,25 @@ def test_pose_stage_finds_the_view(env, name, a, e, i):
     assert best_err < 20
 
 
+def test_pose_stage_with_a_view_prior_searches_only_its_views(env):
+    from cad_store import bins
+    from workers.stages.pose_net import ViewPrior
+
+    catalog, cache, by_name = env
+    name, a, e, i = CASES[0]
+    scene = render_scene(catalog, by_name[name], a, e, i)
+    views = tuple(bins.neighbours(view_of(a, e), 1))
+    prior = ViewPrior(angles=(a, e, i), views=views, mass=0.9, category_probs=None)
+    hyps = estimate_rotation(scene.mask, cache, cache.categories(), DEFAULT_CONFIG, prior)
+    assert hyps and all(h.view in views for h in hyps)
+    assert all(abs(h.inplane - i) <= DEFAULT_CONFIG.prior_inplane_range + DEFAULT_CONFIG.coarse_inplane_step for h in hyps)
+    assert hyps[0].cad_id == scene.cad_id or hyps[0].iou > 0.6
+    # a wrong prior (the opposite azimuth) cannot produce the true view
+    wrong = ViewPrior(angles=(a + 180, e, i), views=tuple(bins.neighbours(view_of(a + 180, e), 1)), mass=0.9,
+                      category_probs=None)
+    assert all(h.view not in views for h in estimate_rotation(scene.mask, cache, cache.categories(), DEFAULT_CONFIG, wrong))
+
+
 @pytest.mark.parametrize("name,a,e,i", CASES)
 def test_retrieve_ranks_the_true_model_first(env, name, a, e, i):
     catalog, cache, by_name = env

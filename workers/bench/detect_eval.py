@@ -1,7 +1,8 @@
 """Detector benchmark on a test set written by workers.bench.make (images + masks + gt.jsonl).
 
-Metrics: recall and precision at bbox IoU >= 0.5 (each GT object matched to at most one
-prediction), median mask IoU over GT objects (0 for a missed object) and over detected ones,
+Metrics: recall and precision at bbox IoU >= 0.5 (greedy one-to-one matching, highest IoU
+first), median mask IoU over GT objects (0 for a missed object) and over detected ones, category
+accuracy of the matched detections (detectors that name one),
 false positives on the object-free images, detect() latency p50/p95 (ms, full image as given),
 and the hint_bbox path: median mask IoU when the GT bbox, enlarged by 5 % about its centre, is
 given as the hint.
@@ -16,16 +17,7 @@ import cv2
 import numpy as np
 
 from workers.bench.make import load_test_set
-from workers.stages.detect import DEFAULT_CONFIG, DetectConfig, detect
-
-
-def box_iou(a, b) -> float:
-    """IoU of two [x0, y0, x1, y1] boxes (pixel-edge coordinates)."""
-    iw = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    ih = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = iw * ih
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return float(inter / union) if union > 0 else 0.0
+from workers.stages.detect import box_iou  # noqa: F401  (re-exported: tests and detect_fit use it from here)
 
 
 def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -40,49 +32,86 @@ def enlarge(box, frac: float = 0.05):
     return [cx - hw, cy - hh, cx + hw, cy + hh]
 
 
-def evaluate_detector(test_set_dir, config: DetectConfig = DEFAULT_CONFIG, limit: int | None = None,
+def gt_instances(r: dict) -> np.ndarray:
+    """(H, W) int: 0 = background, k = the record's k-th object (instances/ when the set has it,
+    else the single-object mask)."""
+    inst_path = Path(r["path"]).parents[1] / "instances" / Path(r["mask_path"]).name
+    if inst_path.is_file():
+        return cv2.imread(str(inst_path), cv2.IMREAD_GRAYSCALE).astype(np.int32)
+    return (cv2.imread(str(r["mask_path"]), cv2.IMREAD_GRAYSCALE) > 127).astype(np.int32)
+
+
+def _match(preds, objects) -> list[tuple[int, int, float]]:
+    """Greedy one-to-one matching by bbox IoU (>= 0.5), highest first: (gt index, pred index, IoU)."""
+    pairs = sorted(((box_iou(p.bbox, o["bbox"]), g, k) for g, o in enumerate(objects) for k, p in enumerate(preds)),
+                   reverse=True)
+    used_g, used_p, out = set(), set(), []
+    for iou, g, k in pairs:
+        if iou < 0.5 or g in used_g or k in used_p:
+            continue
+        used_g.add(g)
+        used_p.add(k)
+        out.append((g, k, iou))
+    return out
+
+
+def evaluate_detector(test_set_dir, detector=None, limit: int | None = None, max_objects: int | None = None,
                       hint: bool = True, verbose: bool = True, per_image: bool = False) -> dict:
-    """Run detect() over the set; print and return the metrics (see module docstring)."""
+    """Run detector.detect() over the set; print and return the metrics (see module docstring).
+    detector: anything with the Detector interface (default: the classical one); max_objects
+    defaults to the number of GT objects the set can hold (3 for multi-object sets, else 1)."""
+    from workers.stages.detect_classical import ClassicalDetector
+
+    detector = detector or ClassicalDetector()
     records = load_test_set(Path(test_set_dir))[:limit]
-    tp = n_pred = n_gt = fp_empty = n_empty = 0
+    if max_objects is None:
+        max_objects = max([len(r["objects"]) for r in records] + [1])
+    tp = n_pred = n_gt = fp_empty = n_empty = cat_ok = cat_n = 0
     ious, ious_det, hint_ious, lat, hint_lat, rows = [], [], [], [], [], []
-    detect(np.zeros((64, 64, 3), np.uint8) + 128, config=config)  # warm-up (lazy cv2 init)
+    detector.detect(np.zeros((240, 320, 3), np.uint8) + 128)  # warm-up (lazy init)
     for r in records:
         rgb = cv2.cvtColor(cv2.imread(str(r["path"])), cv2.COLOR_BGR2RGB)
-        gt_mask = cv2.imread(str(r["mask_path"]), cv2.IMREAD_GRAYSCALE) > 127
+        gt = gt_instances(r)
         t = time.perf_counter()
-        preds = detect(rgb, max_objects=1, config=config)
+        preds = detector.detect(rgb, max_objects=max_objects)
         lat.append((time.perf_counter() - t) * 1000)
         n_pred += len(preds)
-        row = {"file": r["file"], "n_pred": len(preds), "score": preds[0].score if preds else None}
+        row = {"file": r["file"], "n_pred": len(preds), "n_gt": len(r["objects"]),
+               "scores": [round(p.score, 3) for p in preds]}
         if not r["objects"]:
             n_empty += 1
             fp_empty += len(preds)
-        for o in r["objects"]:
+        matched = {g: (k, iou) for g, k, iou in _match(preds, r["objects"])}
+        for g, o in enumerate(r["objects"]):
             n_gt += 1
-            best = max(preds, key=lambda p: box_iou(p.bbox, o["bbox"]), default=None)
-            biou = box_iou(best.bbox, o["bbox"]) if best is not None else 0.0
-            miou = mask_iou(best.mask, gt_mask) if best is not None else 0.0
-            tp += biou >= 0.5
-            ious.append(miou if biou >= 0.5 else 0.0)
-            if biou >= 0.5:
+            gt_mask = gt == g + 1
+            if g in matched:
+                k, biou = matched[g]
+                miou = mask_iou(preds[k].mask, gt_mask)
+                tp += 1
+                ious.append(miou)
                 ious_det.append(miou)
-            row.update(box_iou=round(biou, 3), mask_iou=round(miou, 3), category=o["category"])
+                if preds[k].category is not None:
+                    cat_n += 1
+                    cat_ok += preds[k].category == o["category"]
+            else:
+                ious.append(0.0)
             if hint:
                 t = time.perf_counter()
-                hp = detect(rgb, hint_bbox=enlarge(o["bbox"]), config=config)
+                hp = detector.detect(rgb, hint_bbox=enlarge(o["bbox"]))
                 hint_lat.append((time.perf_counter() - t) * 1000)
                 hint_ious.append(mask_iou(hp[0].mask, gt_mask) if hp else 0.0)
-                row["hint_mask_iou"] = round(hint_ious[-1], 3)
+        row["matched"] = len(matched)
         rows.append(row)
     res = {
         "images": len(records), "gt_objects": n_gt, "predictions": n_pred, "true_positives": int(tp),
         "recall@0.5": tp / max(1, n_gt), "precision@0.5": tp / max(1, n_pred),
         "mask_iou_median": float(np.median(ious)) if ious else 0.0,
         "mask_iou_median_detected": float(np.median(ious_det)) if ious_det else 0.0,
+        "category_accuracy_detected": cat_ok / cat_n if cat_n else None,
         "empty_images": n_empty, "false_positives_on_empty": fp_empty,
         "latency_ms_p50": float(np.percentile(lat, 50)), "latency_ms_p95": float(np.percentile(lat, 95)),
-        "detector": config.version,
+        "detector": detector.version, "max_objects": max_objects,
     }
     if hint:
         res.update(hint_mask_iou_median=float(np.median(hint_ious)) if hint_ious else 0.0,

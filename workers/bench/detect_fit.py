@@ -44,7 +44,7 @@ from scipy.optimize import minimize
 
 from workers.bench.detect_eval import box_iou
 from workers.bench.make import load_test_set, make_sample
-from workers.stages.detect import (DEFAULT_CONFIG, DetectConfig, Proposals, box_features, candidate_boxes, detect,
+from workers.stages.detect_classical import (DEFAULT_CONFIG, DetectConfig, Proposals, box_features, candidate_boxes, detect,
                                    mask_contrast, proposal_maps, ranked_candidates)
 
 RANK_L2 = 3e-3  # the shipped ranker's regularisation

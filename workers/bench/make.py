@@ -294,6 +294,21 @@ def _random_light(rng, bg: np.ndarray) -> Light:
 # ----------------------------------------------------------------------------- one sample
 
 
+def draw_object(models: list[SampleModel], rng: np.random.Generator, short_side: int, size_frac: tuple[float, float]):
+    """A random object: category uniform, then model; azimuth uniform, elevation mostly -5..50,
+    in-plane ~ N(0, 6) within +-20; size_px = U(size_frac) * short_side.
+    -> (model, a, e, i, size_px, R_virtual). The draw order is part of the set's seeding."""
+    cats = sorted({m.category for m in models})
+    cat = cats[int(rng.integers(len(cats)))]
+    pool = [m for m in models if m.category == cat]
+    model = pool[int(rng.integers(len(pool)))]
+    a = float(rng.uniform(0, 360))
+    e = float(rng.uniform(-5, 50) if rng.random() < 0.8 else rng.uniform(-30, 80))
+    i = float(np.clip(rng.normal(0, 6), -20, 20))
+    size_px = float(rng.uniform(*size_frac)) * short_side
+    return model, a, e, i, size_px, view_rotation(a, e, i)
+
+
 def make_sample(models: list[SampleModel], seed: int, index: int) -> tuple[bytes, np.ndarray, dict]:
     """Image `index` of the set `seed` -> (JPEG bytes, (H, W) uint8 mask 0/255, gt record)."""
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(index)]))
@@ -315,15 +330,7 @@ def make_sample(models: list[SampleModel], seed: int, index: int) -> tuple[bytes
         R_bg, pitch, roll = _bg_rotation(np.array([0.0, -1.0, 0.0]), yaw, rng)
         img = tone_map(background_crop(pano, K, W, H, R_bg), key, curve).astype(np.float32)
     else:
-        cats = sorted({m.category for m in models})
-        cat = cats[int(rng.integers(len(cats)))]
-        pool = [m for m in models if m.category == cat]
-        model = pool[int(rng.integers(len(pool)))]
-        a = float(rng.uniform(0, 360))
-        e = float(rng.uniform(-5, 50) if rng.random() < 0.8 else rng.uniform(-30, 80))
-        i = float(np.clip(rng.normal(0, 6), -20, 20))
-        size_px = float(rng.uniform(0.25, 0.70)) * min(W, H)
-        R_virtual = view_rotation(a, e, i)
+        model, a, e, i, size_px, R_virtual = draw_object(models, rng, min(W, H), (0.25, 0.70))
         u, v, R, t, d = _place(K, R_virtual, model.hull, size_px, W, H, rng)
         R_bg, pitch, roll = _bg_rotation(R[:, 2], yaw, rng)
         bg = tone_map(background_crop(pano, K, W, H, R_bg), key, curve)

@@ -137,19 +137,29 @@ def tables(records: list[dict]) -> str:
 
 
 def run_bench(set_dir: Path, limit: int | None = None, overlays: int = 8, hints: str = "none",
-              feature_kind: str | None = None) -> str:
-    """feature_kind: run with the render cache of another local feature (built first if missing)."""
-    pipeline = None
+              feature_kind: str | None = None, detector: str | None = None, prior: bool = True) -> str:
+    """feature_kind: run with the render cache of another local feature (built first if missing);
+    detector: net / maskrcnn / classical instead of CADPOSE_DETECTOR; prior=False: full rotation
+    search even when the rotation network is there."""
+    from dataclasses import replace
+
+    from app.settings import get_settings
+    from cad_store.cache import CacheParams, RenderCache
+    from workers.config import DEFAULT_CONFIG
+
+    s = get_settings()
+    if detector is not None:
+        s = s.model_copy(update={"detector": detector})
+    cache = None
     if feature_kind is not None:
-        from app.settings import get_settings
-        from cad_store.cache import CacheParams, RenderCache
         from cad_store.cache_build import build_missing
         from cad_store.catalog import Catalog
 
-        s = get_settings()
         params = CacheParams(feature_kind=feature_kind)
         build_missing(Catalog.from_settings(s), s.cache_dir, params=params)
-        pipeline = Pipeline(cache=RenderCache(s.cache_dir, params))
+        cache = RenderCache(s.cache_dir, params)
+    pipeline = Pipeline(settings=s, cache=cache, config=replace(DEFAULT_CONFIG, pose_prior=prior))
     out = evaluate(Path(set_dir), pipeline=pipeline, limit=limit, overlays=overlays, hints=hints)
-    head = f"hints: {hints}" + (f", features: {feature_kind}" if feature_kind else "")
+    head = (f"hints: {hints}, detector: {pipeline.detector.version}, rotation: {pipeline.model_versions()['pose']}"
+            + (f", features: {feature_kind}" if feature_kind else ""))
     return head + "\n" + tables(out["records"]) + f"\n\nwall time: {out['seconds']:.0f} s"

@@ -71,22 +71,34 @@ def silhouette_index(cache: RenderCache, categories: list[str]) -> SilhouetteInd
 
 
 def estimate_rotation(
-    mask: np.ndarray, cache: RenderCache, categories: list[str], config: PipelineConfig
+    mask: np.ndarray, cache: RenderCache, categories: list[str], config: PipelineConfig, prior=None
 ) -> list[RotationHypothesis]:
     """mask (H, W) bool of one object -> hypotheses sorted by silhouette IoU (best first).
 
     The query is de-rotated by -inplane, so a template matching it at angle i means the object
-    is that view rotated by Rz(i) about the optical axis.
+    is that view rotated by Rz(i) about the optical axis. prior (workers.stages.pose_net.ViewPrior):
+    search only its views, and in-plane angles within config.prior_inplane_range of its angle.
     """
     index = silhouette_index(cache, categories)
     if not index.models or not mask.any():
         return []
     step, rng = config.coarse_inplane_step, config.inplane_range
     coarse = np.arange(-180.0, 180.0, step)
-    coarse = coarse[np.abs(coarse) <= rng + 1e-9]
+    if prior is not None:
+        centre = round(prior.angles[2] / step) * step
+        coarse = centre + np.arange(-config.prior_inplane_range, config.prior_inplane_range + 1e-9, step)
+        coarse = coarse[np.abs(coarse) <= rng + 1e-9]
+        if not len(coarse):
+            coarse = np.array([centre])
+    else:
+        coarse = coarse[np.abs(coarse) <= rng + 1e-9]
     query = SilhouetteQuery(mask, index.size)
     Q = query.at(-coarse)
     ious = index.iou(Q)  # (A, N)
+    if prior is not None:  # views outside the prior never win (the matmul is cheap next to the rest)
+        allowed = np.zeros(bins.N_VIEWS, bool)
+        allowed[list(prior.views)] = True
+        ious[:, ~np.tile(allowed, len(index.models))] = -1.0
     best_angle = ious.argmax(axis=0)
     best = ious.max(axis=0)
     # refine the in-plane angle of the top (model, view) pairs
@@ -94,6 +106,8 @@ def estimate_rotation(
     fine_offsets = np.arange(-step / 2, step / 2 + 1e-9, config.fine_inplane_step)
     out: dict[int, RotationHypothesis] = {}
     for flat in top:
+        if best[flat] < 0:
+            continue
         angles = coarse[best_angle[flat]] + fine_offsets
         q = query.at(-angles)
         scores = _iou_one(q, index, flat)
@@ -108,7 +122,7 @@ def estimate_rotation(
     for mi in range(len(index.models)):
         rest += [mi * bins.N_VIEWS + int(v) for v in np.argsort(-per_model[mi])[: config.own_views]]
     for flat in rest:
-        if int(flat) in out:
+        if int(flat) in out or best[flat] < 0:  # < 0: outside the prior's views
             continue
         mi, view = index.split(int(flat))
         m = index.models[mi]

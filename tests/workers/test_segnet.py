@@ -1,0 +1,115 @@
+"""SegNet: target encoding and instance decoding (hand-built maps), the network's shapes, weights."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from workers.nets.segnet import SegNet, SegNetConfig, segnet_loss
+from workers.nets.segnet_codec import STRIDE, decode, encode
+from workers.nets.weights import load_checkpoint, load_state_dict, save_checkpoint
+
+
+def _two_boxes(H=64, W=96):
+    inst = np.zeros((H, W), np.int32)
+    inst[8:40, 8:40] = 1  # 32 x 32 square, centroid (23.5, 23.5)
+    inst[20:60, 50:90] = 2  # overlaps nothing; centroid (39.5, 69.5)
+    sem = np.where(inst == 1, 1, np.where(inst == 2, 2, 0)).astype(np.uint8)
+    return inst, sem
+
+
+def test_encode_centres_and_offsets_by_hand():
+    inst, sem = _two_boxes()
+    t = encode(inst, sem, sigma=2.0)
+    h, w = 64 // STRIDE, 96 // STRIDE
+    assert t["semantic"].shape == (h, w) and t["center"].shape == (1, h, w) and t["offset"].shape == (2, h, w)
+    # object 1's centroid in output cells: (23.5 - 1.5) / 4 = 5.5 on both axes -> the four cells
+    # around (5.5, 5.5) share the peak value exp(-(0.25 + 0.25) / 8)
+    c = t["center"][0]
+    assert c[5, 5] == pytest.approx(np.exp(-0.5 / 8), abs=1e-6)
+    assert c[6, 6] == pytest.approx(np.exp(-0.5 / 8), abs=1e-6)
+    # offset of cell (2, 2) (inside object 1): (5.5 - 2) / min(h, w) = 3.5 / 16
+    assert t["offset"][0, 2, 2] == pytest.approx(3.5 / 16)
+    assert t["offset"][1, 2, 2] == pytest.approx(3.5 / 16)
+    # semantic labels are sampled at each block's centre pixel, background cells weigh nothing
+    assert t["semantic"][2, 2] == 1 and t["semantic"][10, 15] == 2 and t["semantic"][0, 0] == 0
+    assert t["offset_weight"][0, 0, 0] == 0 and t["offset_weight"][0, 2, 2] == 1
+
+
+def _perfect_logits(t, n_cls):
+    sem = np.full((n_cls,) + t["semantic"].shape, -8.0, np.float32)
+    for k in range(n_cls):
+        sem[k][t["semantic"] == k] = 8.0
+    center = np.log(np.clip(t["center"], 1e-6, 1 - 1e-6) / (1 - np.clip(t["center"], 1e-6, 1 - 1e-6)))
+    return sem, center.astype(np.float32), t["offset"]
+
+
+def test_decode_recovers_the_instances_from_perfect_outputs():
+    inst, sem = _two_boxes()
+    t = encode(inst, sem)
+    out = decode(*_perfect_logits(t, 3), out_hw=inst.shape)
+    assert len(out) == 2
+    for d in out:
+        k = 1 if d.mask[20, 20] else 2
+        gt = inst == k
+        iou = (d.mask & gt).sum() / (d.mask | gt).sum()
+        assert iou > 0.85, iou
+        assert int(np.argmax(d.category_probs)) == k - 1  # category k -> class index k - 1 (no background)
+        assert 0 < d.score <= 1
+
+
+def test_decode_splits_touching_objects_of_one_category():
+    inst = np.zeros((64, 128), np.int32)
+    inst[10:54, 10:64] = 1
+    inst[10:54, 64:118] = 2  # touching, same category: one connected blob in the semantic map
+    sem = (inst > 0).astype(np.uint8)
+    out = decode(*_perfect_logits(encode(inst, sem), 2), out_hw=inst.shape)
+    assert len(out) == 2
+    left = max(out, key=lambda d: d.mask[:, :40].sum())
+    assert left.mask[:, :60].sum() > 0.9 * left.mask.sum()
+
+
+def test_decode_nothing_on_background():
+    t = encode(np.zeros((64, 64), np.int32), np.zeros((64, 64), np.uint8))
+    assert decode(*_perfect_logits(t, 3), out_hw=(64, 64)) == []
+
+
+@pytest.mark.parametrize("backbone", ["mobilenet_v3_small", "mobilenet_v3_large"])
+def test_segnet_shapes_and_loss(backbone):
+    net = SegNet(SegNetConfig(categories=("a", "b", "c"), backbone=backbone))
+    x = torch.rand(2, 3, 96, 128) * 255
+    out = net(x)
+    assert out["semantic"].shape == (2, 4, 24, 32)
+    assert out["center"].shape == (2, 1, 24, 32) and out["offset"].shape == (2, 2, 24, 32)
+    inst, sem = _two_boxes(96, 128)
+    t = {k: torch.from_numpy(np.stack([v, v])) for k, v in encode(inst, sem).items()}
+    losses = segnet_loss(out, t)
+    assert set(losses) == {"total", "semantic", "dice", "center", "offset"}
+    assert torch.isfinite(losses["total"]) and losses["total"] > 0
+    losses["total"].backward()
+    assert net.sem_head[-1].weight.grad is not None
+
+
+def test_weights_round_trip(tmp_path):
+    cfg = SegNetConfig(categories=("chair", "car"))
+    net = SegNet(cfg)
+    path = save_checkpoint(tmp_path / "w.safetensors", net.state_dict(), {"kind": "segnet", "config": cfg.to_dict()})
+    sd, meta = load_checkpoint(path)
+    assert SegNetConfig.from_dict(meta["config"]) == cfg
+    twin = SegNet(SegNetConfig.from_dict(meta["config"]))
+    twin.load_state_dict(sd)
+    key = "sem_head.1.weight"
+    assert torch.equal(twin.state_dict()[key], net.state_dict()[key])
+    # a torchvision-format .pth goes through weights_only loading
+    torch.save(net.backbone.state_dict(), tmp_path / "bb.pth")
+    assert set(load_state_dict(tmp_path / "bb.pth")) == set(net.backbone.state_dict())
+
+
+def test_decode_drops_a_stray_blob_far_from_the_object():
+    inst = np.zeros((64, 128), np.int32)
+    inst[10:54, 10:60] = 1
+    t = encode(inst, (inst > 0).astype(np.uint8))
+    sem, center, offset = _perfect_logits(t, 2)
+    sem[1, 2:4, 28:31], sem[0, 2:4, 28:31] = 8.0, -8.0  # a small foreground blob at the far right
+    (d,) = decode(sem, center, offset, out_hw=inst.shape)
+    assert not d.mask[:, 100:].any() and d.mask[20, 20]

@@ -1,0 +1,141 @@
+"""SegNet: the embedded detector network (bottom-up instance segmentation, Panoptic-DeepLab style).
+
+One forward pass of a MobileNetV3 backbone and a small FPN decoder gives, at 1/4 resolution:
+
+* ``semantic`` (B, C + 1, h, w) logits: background (index 0) or one of the C catalog categories;
+* ``center`` (B, 1, h, w) heatmap logits: a Gaussian peak at each instance's mask centroid;
+* ``offset`` (B, 2, h, w): per pixel, (dy, dx) to its instance's centroid, in units of the output
+  map's short side (so the values stay O(1) whatever the input size).
+
+Instances are read off by grouping foreground pixels to the nearest predicted centre
+(``workers.nets.segnet_decode``): overlapping objects of one category stay apart, which a
+semantic map alone cannot do (Cheng et al., Panoptic-DeepLab, CVPR 2020).
+
+The backbone is torchvision's MobileNetV3 built without weights (nothing is downloaded); a
+torchvision-format backbone state dict can be loaded from a file (``load_backbone``).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+import torchvision  # before any EGL context: importing it (triton) after one segfaults
+
+
+@dataclass(frozen=True)
+class SegNetConfig:
+    categories: tuple[str, ...] = ()  # class k + 1 of the semantic head is categories[k]
+    backbone: str = "mobilenet_v3_large"  # or mobilenet_v3_small
+    width: int = 64  # decoder channels
+    input_long_side: int = 384  # inference resizes the photo's long side to this (training scenes: 256 x 192)
+    version: str = "segnet-1"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "SegNetConfig":
+        d = dict(d)
+        d["categories"] = tuple(d.get("categories", ()))
+        return cls(**{k: v for k, v in d.items() if k in cls.__dataclass_fields__})
+
+
+# torchvision feature indices whose outputs are at stride 4, 8, 16, 32
+_TAPS = {"mobilenet_v3_large": (3, 6, 12, 16), "mobilenet_v3_small": (1, 3, 8, 12)}
+
+
+def _sep_conv(cin: int, cout: int) -> nn.Sequential:
+    """Depthwise 3x3 + pointwise 1x1, BN, ReLU (cheap on CPU)."""
+    return nn.Sequential(
+        nn.Conv2d(cin, cin, 3, padding=1, groups=cin, bias=False), nn.BatchNorm2d(cin), nn.ReLU(inplace=True),
+        nn.Conv2d(cin, cout, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True),
+    )
+
+
+class SegNet(nn.Module):
+    def __init__(self, config: SegNetConfig):
+        super().__init__()
+        if config.backbone not in _TAPS:
+            raise ValueError(f"unknown backbone {config.backbone!r}; choose from {sorted(_TAPS)}")
+        self.config = config
+        self.backbone = getattr(torchvision.models, config.backbone)(weights=None).features
+        self.taps = _TAPS[config.backbone]
+        chans = self._tap_channels()
+        w = config.width
+        self.lateral = nn.ModuleList(nn.Conv2d(c, w, 1) for c in chans)
+        self.smooth = nn.ModuleList(_sep_conv(w, w) for _ in chans[:-1])
+        n_cls = len(config.categories) + 1
+        self.sem_head = nn.Sequential(_sep_conv(w, w), nn.Conv2d(w, n_cls, 1))
+        self.center_head = nn.Sequential(_sep_conv(w, w), nn.Conv2d(w, 1, 1))
+        self.offset_head = nn.Sequential(_sep_conv(w, w), nn.Conv2d(w, 2, 1))
+        nn.init.constant_(self.center_head[-1].bias, -4.0)  # start with "no centre anywhere"
+        self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1) * 255)
+        self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1) * 255)
+
+    def _tap_channels(self) -> list[int]:
+        with torch.no_grad():
+            feats = self._features(torch.zeros(1, 3, 64, 64))
+        return [f.shape[1] for f in feats]
+
+    def _features(self, x: torch.Tensor) -> list[torch.Tensor]:
+        out = []
+        for k, layer in enumerate(self.backbone):
+            x = layer(x)
+            if k in self.taps:
+                out.append(x)
+            if k == self.taps[-1]:
+                break
+        return out
+
+    def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
+        """image: (B, 3, H, W) float RGB in 0..255, H and W multiples of 32."""
+        x = (image - self.mean) / self.std
+        feats = self._features(x)
+        y = self.lateral[-1](feats[-1])
+        for k in range(len(feats) - 2, -1, -1):  # top-down: 1/32 -> 1/4
+            lat = self.lateral[k](feats[k])
+            y = F.interpolate(y, size=lat.shape[-2:], mode="bilinear", align_corners=False) + lat
+            y = self.smooth[k](y)
+        return {"semantic": self.sem_head(y), "center": self.center_head(y), "offset": self.offset_head(y)}
+
+
+def load_backbone(model: SegNet, path: str) -> list[str]:
+    """Load a torchvision-format MobileNetV3 state dict (keys 'features.N...' or 'N...') into the
+    backbone; the classifier is ignored. Returns the backbone keys that were missing."""
+    from workers.nets.weights import load_state_dict
+
+    sd = load_state_dict(path)
+    sd = {k[len("features."):] if k.startswith("features.") else k: v for k, v in sd.items()
+          if not k.startswith("classifier.")}
+    missing, _unexpected = model.backbone.load_state_dict(sd, strict=False)
+    return list(missing)
+
+
+@dataclass
+class SegNetLossWeights:
+    semantic: float = 1.0
+    dice: float = 1.0
+    center: float = 200.0  # Panoptic-DeepLab's weight for the MSE heatmap loss
+    offset: float = 1.0
+    extra: dict = field(default_factory=dict)
+
+
+def segnet_loss(out: dict, target: dict, w: SegNetLossWeights | None = None) -> dict[str, torch.Tensor]:
+    """Losses of one batch. target: semantic (B, h, w) long (255 = ignore), center (B, 1, h, w) in
+    0..1, offset (B, 2, h, w), offset_weight (B, 1, h, w) (1 on instance pixels)."""
+    w = w or SegNetLossWeights()
+    sem = target["semantic"]
+    ce = F.cross_entropy(out["semantic"], sem, ignore_index=255)
+    valid = (sem != 255).float()
+    p_fg = 1.0 - out["semantic"].softmax(1)[:, 0]
+    g_fg = ((sem > 0) & (sem != 255)).float()
+    inter = (p_fg * g_fg * valid).sum((1, 2))
+    dice = 1.0 - (2 * inter + 1.0) / ((p_fg * valid).sum((1, 2)) + (g_fg * valid).sum((1, 2)) + 1.0)
+    center = F.mse_loss(torch.sigmoid(out["center"]), target["center"])
+    ow = target["offset_weight"]
+    off = (F.smooth_l1_loss(out["offset"], target["offset"], reduction="none", beta=0.02) * ow).sum() / ow.sum().clamp(min=1.0)
+    parts = {"semantic": ce, "dice": dice.mean(), "center": center, "offset": off}
+    total = w.semantic * ce + w.dice * dice.mean() + w.center * center + w.offset * off
+    return {"total": total, **parts}

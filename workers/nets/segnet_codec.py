@@ -1,0 +1,154 @@
+"""SegNet's output encoding: labels -> training targets (encode) and outputs -> instances (decode).
+
+Output grid: cell (i, j) of the 1/STRIDE map sits at input pixel ((STRIDE*j + (STRIDE-1)/2),
+(STRIDE*i + (STRIDE-1)/2)), the centre of its STRIDE x STRIDE block. Offsets are (dy, dx) from a
+cell to its instance's centroid, in cells, divided by the map's short side.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+STRIDE = 4
+IGNORE = 255
+
+
+def encode(instances: np.ndarray, semantic: np.ndarray, sigma: float = 2.0) -> dict[str, np.ndarray]:
+    """instances (H, W) int (0 = none), semantic (H, W) uint8 -> float32/int64 targets at 1/STRIDE:
+    semantic (h, w), center (1, h, w), offset (2, h, w), offset_weight (1, h, w)."""
+    H, W = instances.shape
+    h, w = H // STRIDE, W // STRIDE
+    c = (STRIDE - 1) // 2 + 1  # sample the block's centre pixel (1.5 -> 2 for stride 4)
+    inst = instances[c::STRIDE, c::STRIDE][:h, :w]
+    sem = semantic[c::STRIDE, c::STRIDE][:h, :w].astype(np.int64)
+    center = np.zeros((h, w), np.float32)
+    offset = np.zeros((2, h, w), np.float32)
+    weight = np.zeros((h, w), np.float32)
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    norm = float(min(h, w))
+    for k in np.unique(instances):
+        if k == 0:
+            continue
+        ys, xs = np.nonzero(instances == k)
+        cy, cx = (ys.mean() - (STRIDE - 1) / 2) / STRIDE, (xs.mean() - (STRIDE - 1) / 2) / STRIDE
+        center = np.maximum(center, np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / (2 * sigma**2)))
+        m = inst == k
+        offset[0][m] = (cy - yy[m]) / norm
+        offset[1][m] = (cx - xx[m]) / norm
+        weight[m] = 1.0
+    return {"semantic": sem, "center": center[None], "offset": offset, "offset_weight": weight[None]}
+
+
+@dataclass
+class DecodedInstance:
+    mask: np.ndarray  # (H, W) bool at the requested output size
+    score: float  # 0..1
+    category_probs: np.ndarray  # (C,) over the catalog categories (sums to 1)
+    center: tuple[float, float]  # (x, y) output-size pixels
+
+
+@dataclass(frozen=True)
+class DecodeParams:
+    center_threshold: float = 0.15
+    nms_kernel: int = 7
+    max_centers: int = 8
+    fg_threshold: float = 0.5
+    min_area_cells: int = 6
+    min_part_frac: float = 0.2  # an instance's connected parts smaller than this x its largest are dropped
+    merge_contact: float = 0.0  # > 0: merge same-category instances whose shared border is this share of the smaller one's outline
+
+
+def _main_parts(cells: np.ndarray, min_frac: float) -> np.ndarray:
+    """The connected parts (8-connected) of an instance at least min_frac of its largest part: a
+    stray foreground blob across the image that happens to be nearest this centre is not part of
+    the object, while an object cut in two by an occluder keeps both halves."""
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(cells.astype(np.uint8), connectivity=8)
+    if n <= 2:
+        return cells
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    keep = np.flatnonzero(areas >= min_frac * areas.max()) + 1
+    return np.isin(lab, keep)
+
+
+def _merge_split_objects(labels: np.ndarray, centers: list, prob: np.ndarray, contact: float) -> list:
+    """One object whose centre came out twice is two instances of one category with a long shared
+    border; merge those (in place in labels) and keep the stronger centre. Returns the centres,
+    index k - 1 still meaning label k (a merged label is left empty)."""
+    n = len(centers)
+    if n < 2:
+        return centers
+    cats = [int(prob[1:, labels == k].mean(1).argmax()) if (labels == k).any() else -1 for k in range(1, n + 1)]
+    kernel = np.ones((3, 3), np.uint8)
+    for a in range(1, n + 1):
+        for b in range(a + 1, n + 1):
+            A, B = labels == a, labels == b
+            if not A.any() or not B.any() or cats[a - 1] != cats[b - 1]:
+                continue
+            border = (cv2.dilate(A.astype(np.uint8), kernel) > 0) & B
+            outline = min(int((A & ~cv2.erode(A.astype(np.uint8), kernel).astype(bool)).sum()),
+                          int((B & ~cv2.erode(B.astype(np.uint8), kernel).astype(bool)).sum()))
+            if border.sum() >= contact * max(1, outline):
+                keep, drop = (a, b) if centers[a - 1][0] >= centers[b - 1][0] else (b, a)
+                labels[labels == drop] = keep
+    return centers
+
+
+def decode(semantic_logits: np.ndarray, center_logits: np.ndarray, offset: np.ndarray, out_hw: tuple[int, int],
+           valid_hw: tuple[int, int] | None = None, params: DecodeParams = DecodeParams()) -> list[DecodedInstance]:
+    """Group foreground cells to the nearest predicted centre (Panoptic-DeepLab).
+
+    semantic_logits (C+1, h, w), center_logits (1, h, w), offset (2, h, w) for one image;
+    valid_hw: the part of the map that covers the image (the rest is padding); out_hw: (H, W) of
+    the masks returned, which cover exactly the valid part. Best score first.
+    """
+    h, w = valid_hw or semantic_logits.shape[-2:]
+    sem = semantic_logits[:, :h, :w].astype(np.float32)
+    sem = np.exp(sem - sem.max(0, keepdims=True))
+    prob = sem / sem.sum(0, keepdims=True)
+    p_fg = 1.0 - prob[0]
+    heat = 1.0 / (1.0 + np.exp(-center_logits[0, :h, :w].astype(np.float32)))
+    pooled = cv2.dilate(heat, np.ones((params.nms_kernel, params.nms_kernel), np.uint8))
+    peaks = np.argwhere((heat >= pooled) & (heat > params.center_threshold))
+    peaks = sorted(peaks.tolist(), key=lambda q: -heat[q[0], q[1]])[: params.max_centers]
+    fg = p_fg > params.fg_threshold
+    if not fg.any():
+        return []
+    norm = float(min(semantic_logits.shape[-2:]))
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    labels = np.zeros((h, w), np.int32)
+    if peaks:
+        ty = yy + offset[0, :h, :w] * norm  # where each cell says its centre is
+        tx = xx + offset[1, :h, :w] * norm
+        cen = np.asarray(peaks, np.float32)
+        d2 = (ty[..., None] - cen[:, 0]) ** 2 + (tx[..., None] - cen[:, 1]) ** 2
+        labels = np.where(fg, d2.argmin(-1) + 1, 0).astype(np.int32)
+        centers = [(float(heat[q[0], q[1]]), q) for q in peaks]
+    else:  # foreground without a confident centre: its connected components
+        n, labels = cv2.connectedComponents(fg.astype(np.uint8))
+        centers = []
+        for k in range(1, n):
+            ys, xs = np.nonzero(labels == k)
+            centers.append((float(heat[ys, xs].max()), (int(ys.mean()), int(xs.mean()))))
+    for k in range(1, len(centers) + 1):  # stray parts far from the object go to the background
+        part = labels == k
+        labels[part & ~_main_parts(part, params.min_part_frac)] = 0
+    if params.merge_contact > 0:
+        centers = _merge_split_objects(labels, centers, prob, params.merge_contact)
+    H, W = out_hw
+    fg_full = cv2.resize(p_fg, (W, H), interpolation=cv2.INTER_LINEAR) > params.fg_threshold
+    lab_full = cv2.resize(labels.astype(np.uint8 if labels.max() < 255 else np.float32), (W, H), interpolation=cv2.INTER_NEAREST)
+    out = []
+    for k, (peak, (cy, cx)) in enumerate(centers, start=1):
+        cells = labels == k
+        if cells.sum() < params.min_area_cells:
+            continue
+        mask = fg_full & (lab_full == k)
+        if not mask.any():
+            continue
+        cat = prob[1:, cells].mean(1)
+        cat = cat / max(float(cat.sum()), 1e-9)
+        score = float(np.sqrt(peak * p_fg[cells].mean()))
+        out.append(DecodedInstance(mask, score, cat, ((cx + 0.5) * W / w - 0.5, (cy + 0.5) * H / h - 0.5)))
+    return sorted(out, key=lambda d: -d.score)

@@ -1,0 +1,50 @@
+"""Network weights on disk: safetensors (no pickle), with the config as JSON metadata.
+
+``.pt``/``.pth`` files (torchvision's format) are read with ``torch.load(weights_only=True)``,
+which refuses arbitrary objects: an untrusted file is never unpickled.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+
+
+def save_checkpoint(path: str | Path, state_dict: dict, meta: dict) -> Path:
+    """Write tensors (made contiguous, on CPU) + meta (JSON-serialisable) to a .safetensors file."""
+    from safetensors.torch import save_file
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().to("cpu").contiguous() for k, v in state_dict.items()}
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    save_file(tensors, str(tmp), metadata={"cadpose": json.dumps(meta)})
+    tmp.replace(path)  # a crash mid-write never leaves a truncated checkpoint
+    return path
+
+
+def load_checkpoint(path: str | Path) -> tuple[dict, dict]:
+    """-> (state_dict, meta) of a file written by save_checkpoint."""
+    from safetensors import safe_open
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no weights file at {path}")
+    with safe_open(str(path), framework="pt") as f:
+        meta = json.loads((f.metadata() or {}).get("cadpose", "{}"))
+        sd = {k: f.get_tensor(k) for k in f.keys()}
+    return sd, meta
+
+
+def load_state_dict(path: str | Path) -> dict:
+    """A state dict from .safetensors or a torchvision .pt/.pth (weights_only: no pickle objects)."""
+    path = Path(path)
+    if path.suffix == ".safetensors":
+        return load_checkpoint(path)[0]
+    obj = torch.load(str(path), map_location="cpu", weights_only=True)
+    if isinstance(obj, dict) and "state_dict" in obj and isinstance(obj["state_dict"], dict):
+        obj = obj["state_dict"]
+    if not isinstance(obj, dict):
+        raise ValueError(f"{path} holds no state dict")
+    return obj

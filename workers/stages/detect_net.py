@@ -1,0 +1,131 @@
+"""The default detector: SegNet (workers/nets/segnet.py) from a safetensors weights file.
+
+The work image is resized to the network's long side (config.input_long_side, 384 px; both
+sides multiples of 4) and padded to multiples of 32; instances are decoded at 1/4 resolution
+(Panoptic-DeepLab grouping) and their masks upsampled to the work image (foreground probability
+bilinearly, so outlines are smooth).
+
+SegNet finds the objects and names their category; GrabCut (the classical detector's, at low
+resolution) then re-segments each box it found (``refine_grabcut``, CADPOSE_DETECTOR_REFINE): its
+masks hug thin parts better (median mask IoU 0.83 -> 0.89 on the yardstick, end-to-end top-1
++10 points, ~45 ms per object). With a client box, GrabCut segments inside that box and SegNet,
+run on the box plus half its size on every side (a tight crop makes the object larger than any
+in training), still gives the category.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from cad_store.views import mask_bbox
+from workers.nets.segnet import SegNet, SegNetConfig
+from workers.nets.segnet_codec import DecodeParams, decode
+from workers.nets.weights import load_checkpoint
+from workers.stages.detect import Instance, clip_hint, check_rgb
+
+WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
+
+
+def default_weights() -> Path:
+    return WEIGHTS_DIR / "segnet-v1.safetensors"
+
+
+def resolve_device(device: str) -> torch.device:
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+class NetDetector:
+    def __init__(self, weights: str | Path, device: str = "auto", params: DecodeParams = DecodeParams(),
+                 hint_margin: float = 0.5, hint_grabcut: bool = True, refine_grabcut: bool = False):
+        sd, meta = load_checkpoint(weights)
+        if meta.get("kind") != "segnet":
+            raise ValueError(f"{weights} is not a SegNet checkpoint (kind={meta.get('kind')!r})")
+        self.config = SegNetConfig.from_dict(meta["config"])
+        self.model = SegNet(self.config)
+        self.model.load_state_dict(sd)
+        self.device = resolve_device(device)
+        self.model.to(self.device).eval()
+        self.params = params
+        self.hint_margin = hint_margin
+        self.hint_grabcut = hint_grabcut  # client box: GrabCut's mask inside it (measured tighter), SegNet's category
+        self.refine_grabcut = refine_grabcut  # no box: GrabCut re-segments each SegNet box (tighter, +~45 ms each)
+        self.categories = list(self.config.categories)
+        self.version = f"{self.config.version}-{Path(weights).stem}" + ("+grabcut" if refine_grabcut else "")
+
+    # -- one forward pass ----------------------------------------------------------------------
+    def _run(self, rgb: np.ndarray) -> list:
+        """Decoded instances of rgb (h, w, 3), masks at rgb's size."""
+        H, W = rgb.shape[:2]
+        side = self.config.input_long_side
+        s = side / max(H, W)
+        h_in, w_in = max(32, int(round(H * s / 4)) * 4), max(32, int(round(W * s / 4)) * 4)
+        small = cv2.resize(rgb, (w_in, h_in), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+        Hp, Wp = -(-h_in // 32) * 32, -(-w_in // 32) * 32
+        pad = np.zeros((Hp, Wp, 3), np.float32)
+        pad[:h_in, :w_in] = small
+        x = torch.from_numpy(pad).permute(2, 0, 1)[None].to(self.device)
+        with torch.inference_mode():
+            out = self.model(x)
+        sem, ctr, off = (out[k][0].float().cpu().numpy() for k in ("semantic", "center", "offset"))
+        return decode(sem, ctr, off, (H, W), valid_hw=(h_in // 4, w_in // 4), params=self.params)
+
+    def _instance(self, d, offset_xy=(0, 0), full_hw=None, clip_box=None) -> Instance | None:
+        mask = d.mask
+        if full_hw is not None:  # a crop's mask back into the work image
+            full = np.zeros(full_hw, bool)
+            x0, y0 = offset_xy
+            full[y0:y0 + mask.shape[0], x0:x0 + mask.shape[1]] = mask
+            mask = full
+        if clip_box is not None:
+            x0, y0, x1, y1 = clip_box
+            keep = np.zeros_like(mask)
+            keep[max(0, int(np.ceil(y0))):int(np.floor(y1)) + 1, max(0, int(np.ceil(x0))):int(np.floor(x1)) + 1] = True
+            mask = mask & keep
+        bb = mask_bbox(mask)
+        if bb is None:
+            return None
+        probs = {c: float(p) for c, p in zip(self.categories, d.category_probs)}
+        return Instance(bbox=bb, mask=mask, score=d.score, category=max(probs, key=probs.get) if probs else None,
+                        category_probs=probs)
+
+    def _grabcut(self, rgb: np.ndarray, inst: Instance, box=None, enlarge: float = 0.0) -> Instance:
+        """inst with its mask re-segmented by GrabCut inside `box` (default: inst's box, enlarged by
+        `enlarge` about its centre); SegNet's score and category are kept."""
+        from workers.stages.detect_classical import detect as classical
+
+        x0, y0, x1, y1 = box or inst.bbox
+        dx, dy = (x1 - x0) * enlarge / 2, (y1 - y0) * enlarge / 2
+        (g,) = classical(rgb, hint_bbox=(x0 - dx, y0 - dy, x1 + dx, y1 + dy))
+        return Instance(bbox=g.bbox, mask=g.mask, score=inst.score, category=inst.category,
+                        category_probs=inst.category_probs)
+
+    # -- the Detector interface ----------------------------------------------------------------
+    def detect(self, rgb: np.ndarray, max_objects: int = 1, hint_bbox=None) -> list[Instance]:
+        check_rgb(rgb)
+        H, W = rgb.shape[:2]
+        if hint_bbox is None:
+            out = [self._instance(d) for d in self._run(rgb)]
+            out = [i for i in out if i is not None][: max(1, int(max_objects))]
+            return [self._grabcut(rgb, i, enlarge=0.05) for i in out] if self.refine_grabcut else out
+        x0, y0, x1, y1 = clip_hint(hint_bbox, W, H)
+        m = self.hint_margin * max(x1 - x0, y1 - y0)
+        cx0, cy0 = int(max(0, np.floor(x0 - m))), int(max(0, np.floor(y0 - m)))
+        cx1, cy1 = int(min(W, np.ceil(x1 + m))), int(min(H, np.ceil(y1 + m)))
+        decoded = self._run(np.ascontiguousarray(rgb[cy0:cy1, cx0:cx1]))
+        best, best_px = None, 0
+        for d in decoded:
+            inst = self._instance(d, (cx0, cy0), (H, W), (x0, y0, x1, y1))
+            if inst is not None and inst.mask.sum() > best_px:
+                best, best_px = inst, int(inst.mask.sum())
+        if self.hint_grabcut:
+            return [self._grabcut(rgb, best or Instance((x0, y0, x1, y1), np.zeros((H, W), bool), 0.0), box=(x0, y0, x1, y1))]
+        if best is None:  # nothing segmented inside the client's box: keep the box itself
+            box = np.zeros((H, W), bool)
+            box[int(np.ceil(y0)):int(np.floor(y1)) + 1, int(np.ceil(x0)):int(np.floor(x1)) + 1] = True
+            return [Instance(bbox=(x0, y0, x1, y1), mask=box, score=0.0)]
+        return [best]

@@ -1,0 +1,66 @@
+"""The rotation network as a pipeline stage: a detection's crop -> viewpoint prior.
+
+PoseNet (workers/nets/posenet.py) reads the crop the pipeline makes of a detection (square about
+its box, cad_store.views.bbox_crop_affine) and gives a distribution over the cache's (azimuth,
+elevation) bins plus an in-plane angle. The pose stage then compares the mask only against the
+cached views in the prior's top bins and their neighbours, and only near the predicted in-plane
+angle, instead of against all 288 views at every angle; when the prior is not confident
+(its top bins hold too little probability) the full search runs.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cad_store import bins
+from cad_store.views import bbox_crop
+from workers.nets.posenet import PoseNet, PoseNetConfig, decode_angles, top_bins
+from workers.nets.weights import load_checkpoint
+from workers.stages.detect_net import WEIGHTS_DIR, resolve_device
+
+
+def default_weights() -> Path:
+    return WEIGHTS_DIR / "posenet-v1.safetensors"
+
+
+@dataclass(frozen=True)
+class ViewPrior:
+    angles: tuple[float, float, float]  # decoded (azimuth, elevation, in-plane), degrees
+    views: tuple[int, ...]  # cached view indices to search (top bins and their neighbours)
+    mass: float  # probability the top bins hold
+    category_probs: dict[str, float] | None
+
+
+class PoseNetStage:
+    def __init__(self, weights: str | Path, device: str = "auto"):
+        sd, meta = load_checkpoint(weights)
+        if meta.get("kind") != "posenet":
+            raise ValueError(f"{weights} is not a PoseNet checkpoint (kind={meta.get('kind')!r})")
+        self.config = PoseNetConfig.from_dict(meta["config"])
+        self.model = PoseNet(self.config)
+        self.model.load_state_dict(sd)
+        self.device = resolve_device(device)
+        self.model.to(self.device).eval()
+        self.version = f"{self.config.version}-{self.config.variant}-{Path(weights).stem}"
+
+    def predict(self, rgb: np.ndarray, bbox, top_k: int = 4, radius: int = 1) -> ViewPrior:
+        """rgb: the work image; bbox: the detection's box (work px, pixel-edge)."""
+        crop = bbox_crop(rgb, bbox, self.config.input_size)
+        x = torch.from_numpy(np.ascontiguousarray(crop)).permute(2, 0, 1)[None].float().to(self.device)
+        with torch.inference_mode():
+            out = self.model(x)
+        angles = tuple(float(v) for v in decode_angles(out)[0].cpu())
+        pairs, probs = top_bins(out, top_k)
+        views: list[int] = []
+        for ab, eb in pairs[0].tolist():
+            for v in bins.neighbours(bins.view_index(ab, eb), radius):
+                if v not in views:
+                    views.append(v)
+        cat = None
+        if "category_logits" in out and self.config.categories:
+            p = out["category_logits"][0].softmax(-1).cpu().numpy()
+            cat = {c: float(q) for c, q in zip(self.config.categories, p)}
+        return ViewPrior(angles, tuple(views), float(probs[0].sum()), cat)

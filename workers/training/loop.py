@@ -1,0 +1,90 @@
+"""The training loop every network here shares: AdamW, warm-up + cosine, clipped gradients,
+progress bar, loss log, resumable checkpoints, safetensors at the end.
+
+Sample i of a run is drawn from SeedSequence([seed, i]) by the dataset alone, so a resumed run
+sees exactly the samples a straight run would. ``<out>.resume.pt`` (model + optimiser + step, our
+own file, read back with weights_only=True) is written every ``ckpt_every`` steps; losses go to
+``<out>.log.jsonl``; the final weights to ``out`` with ``meta`` (config, run facts).
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+
+from workers.nets.weights import save_checkpoint
+
+
+@dataclass(frozen=True)
+class TrainParams:
+    steps: int = 4500
+    batch: int = 16
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    warmup: int = 200
+    seed: int = 0
+    ckpt_every: int = 250
+    workers: int = 1  # sample-generating processes
+    threads: int = 2  # torch threads of the training process
+
+
+def lr_at(step: int, p: TrainParams) -> float:
+    if step < p.warmup:
+        return p.lr * (step + 1) / p.warmup
+    q = (step - p.warmup) / max(1, p.steps - p.warmup)
+    return p.lr * 0.5 * (1 + math.cos(math.pi * min(1.0, q)))
+
+
+def train(model: torch.nn.Module, loss_fn, dataset, params: TrainParams, out: Path, meta: dict,
+          resume: bool = True, progress: bool = True, desc: str = "train", show=("total",)) -> Path:
+    """loss_fn(model, batch) -> dict of named scalar losses with 'total'. dataset[i] is sample i."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    opt = torch.optim.AdamW(model.parameters(), lr=params.lr, weight_decay=params.weight_decay)
+    resume_path, log_path = out.with_suffix(".resume.pt"), out.with_suffix(".log.jsonl")
+    step, wall = 0, 0.0
+    if resume and resume_path.is_file():
+        ck = torch.load(str(resume_path), map_location="cpu", weights_only=True)
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["opt"])
+        step, wall = int(ck["step"]), float(ck["wall"])
+    loader = torch.utils.data.DataLoader(dataset, batch_size=params.batch,
+                                         sampler=range(step * params.batch, params.steps * params.batch),
+                                         num_workers=params.workers, prefetch_factor=4 if params.workers else None)
+    model.train()
+    bar = tqdm(total=params.steps, initial=step, desc=desc, unit="step", disable=not progress)
+    t0 = time.perf_counter() - wall
+
+    def checkpoint():
+        tmp = resume_path.with_suffix(".tmp")
+        torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "step": step,
+                    "wall": time.perf_counter() - t0}, str(tmp))
+        tmp.replace(resume_path)
+
+    with log_path.open("a") as log:
+        for batch in loader:
+            for g in opt.param_groups:
+                g["lr"] = lr_at(step, params)
+            losses = loss_fn(model, batch)
+            opt.zero_grad(set_to_none=True)
+            losses["total"].backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
+            opt.step()
+            step += 1
+            rec = {"step": step, "lr": round(lr_at(step - 1, params), 6), "wall_s": round(time.perf_counter() - t0, 1),
+                   **{k: round(float(v), 5) for k, v in losses.items()}}
+            log.write(json.dumps(rec) + "\n")
+            bar.set_postfix({k: f"{rec[k]:.3f}" for k in show if k in rec})
+            bar.update(1)
+            if step % params.ckpt_every == 0 or step == params.steps:
+                log.flush()
+                checkpoint()
+    bar.close()
+    meta = {**meta, "train": asdict(params), "steps_done": step, "wall_s": round(time.perf_counter() - t0, 1)}
+    return save_checkpoint(out, model.state_dict(), meta)

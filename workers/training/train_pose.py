@@ -1,0 +1,59 @@
+"""`cadpose train pose`: the rotation network (PoseNet) on crops of catalog sprites."""
+from __future__ import annotations
+
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from workers.nets.pose_losses import PoseLossWeights, pose_loss
+from workers.nets.posenet import PoseNet, PoseNetConfig, load_backbone
+from workers.training.loop import TrainParams, train
+from workers.training.pose_crops import PoseCropParams, make_pose_crop
+from workers.training.scenes import BackgroundBank
+from workers.training.sprites import SpriteParams, SpriteSet, build_sprite_bank
+
+
+class PoseCropDataset(torch.utils.data.Dataset):
+    """Crop i -> (image (3, S, S) float 0..255, target: azimuth/elevation/inplane degrees, category)."""
+
+    def __init__(self, sprites: list[SpriteSet], categories: list[str], crop: PoseCropParams, seed: int, length: int):
+        self.sprites, self.categories, self.crop, self.seed, self.length = sprites, categories, crop, seed, length
+        self._bank = None
+
+    def __len__(self) -> int:
+        return self.length
+
+    def __getitem__(self, i: int):
+        if self._bank is None:
+            self._bank = BackgroundBank(np.random.default_rng(np.random.SeedSequence([self.seed, 10**9 + 1])))
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, int(i)]))
+        img, lab = make_pose_crop(self.sprites, self.categories, self._bank, rng, self.crop)
+        target = {k: torch.tensor(lab[k], dtype=torch.float32) for k in ("azimuth", "elevation", "inplane")}
+        target["category"] = torch.tensor(lab["category"], dtype=torch.long)
+        return torch.from_numpy(img).permute(2, 0, 1).float(), target
+
+
+def train_pose(catalog, out: Path, sprite_dir: Path, params: TrainParams, net: PoseNetConfig,
+               crop: PoseCropParams = PoseCropParams(), sprite_params: SpriteParams = SpriteParams(),
+               resume: bool = True, backbone_weights: str | None = None, progress: bool = True) -> Path:
+    torch.set_num_threads(params.threads)
+    torch.manual_seed(params.seed)
+    sprites = build_sprite_bank(catalog, sprite_dir, sprite_params, progress=progress)
+    categories = sorted({s.category for s in sprites})
+    net = PoseNetConfig.from_dict({**net.to_dict(), "categories": tuple(categories), "input_size": crop.size})
+    model = PoseNet(net)
+    if backbone_weights:
+        load_backbone(model, backbone_weights)
+    weights = PoseLossWeights.for_variant(net.variant)
+
+    def loss(m, batch):
+        images, target = batch
+        return pose_loss(m(images), target, weights)
+
+    ds = PoseCropDataset(sprites, categories, crop, params.seed, params.steps * params.batch)
+    meta = {"kind": "posenet", "config": net.to_dict(), "crop": asdict(crop), "sprites": asdict(sprite_params),
+            "loss": asdict(weights), "catalog_models": len(sprites)}
+    return train(model, loss, ds, params, out, meta, resume=resume, progress=progress, desc=f"train pose ({net.variant})",
+                 show=("total", "bins", "category"))
