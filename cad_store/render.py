@@ -38,6 +38,16 @@ def k_matrix(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
 
+def _import_torchvision_first() -> None:
+    """torchvision imports triton, which segfaults when loaded after an EGL context exists (seen
+    here with Mesa): load it before the first context, so a process may render first and run the
+    networks later. Without torch installed there is nothing to do."""
+    try:
+        import torchvision  # noqa: F401
+    except ImportError:
+        pass
+
+
 class Renderer:
     def __init__(self) -> None:
         import pyrender
@@ -49,6 +59,7 @@ class Renderer:
 
     def _ensure(self, width: int, height: int):
         if self._renderer is None:
+            _import_torchvision_first()
             self._renderer = self._pyrender.OffscreenRenderer(width, height)
         elif (self._renderer.viewport_width, self._renderer.viewport_height) != (width, height):
             self._renderer.viewport_width = width

@@ -22,11 +22,13 @@ class PipelineConfig:
     own_views: int = 2  # per model: its best silhouette views, checked by features to pick the category
     feature_category: bool = False  # category = best SM-AT over every model at its own views (measured: no gain yet)
     # rotation network prior (workers/stages/pose_net.py)
-    pose_prior: bool = True  # use the network's top bins when its weights are present
+    pose_net: bool = True  # run the rotation network when its weights are present (category + view prior)
+    pose_prior: bool = True  # ... and search only its top bins when it is confident
     prior_top_bins: int = 4  # (azimuth, elevation) bins taken from the network ...
     prior_radius: int = 1  # ... each with its neighbours within this many bins
     prior_min_mass: float = 0.5  # top bins holding less probability than this: full search
     prior_inplane_range: float = 30.0  # degrees around the network's in-plane angle
+    category_fusion: str = "product"  # detector | pose | product: whose category belief the search uses (measured)
     # retrieve (SM-AT / SM-NI)
     hypotheses: int = 3  # distinct chosen views whose neighbours are searched
     neighbour_radius: int = 1

@@ -6,7 +6,7 @@ Pipeline loads the catalog and the render cache once; keep one per process.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -90,7 +90,7 @@ class Pipeline:
         """The rotation network when its weights exist (CADPOSE_POSE_WEIGHTS or the shipped file)."""
         from workers.stages.pose_net import PoseNetStage, default_weights
 
-        if not self.config.pose_prior:
+        if not self.config.pose_net:
             return None
         path = self.settings.pose_weights or default_weights()
         if not Path(path).is_file():
@@ -143,8 +143,13 @@ class Pipeline:
         t = time.perf_counter()
         verified = []
         for inst in instances:
+            pred = self.pose_net.predict(img.rgb, inst.bbox, self.config.prior_top_bins,
+                                         self.config.prior_radius) if self.pose_net else None
+            inst = self._fuse_categories(inst, pred)
             cats = categories if options.category else self._detected_categories(inst, categories)
-            hyps = estimate_rotation(inst.mask, self.cache, cats, self.config, self._view_prior(img.rgb, inst))
+            confident = pred is not None and self.config.pose_prior and pred.mass >= self.config.prior_min_mass
+            prior = pred if confident else None
+            hyps = estimate_rotation(inst.mask, self.cache, cats, self.config, prior)
             if hyps and hyps[0].iou >= self.config.min_silhouette_iou:
                 verified.append((inst, hyps))
         # silhouette agreement alone favours boxy background regions; weigh in the objectness
@@ -212,14 +217,21 @@ class Pipeline:
             raise CadposeError(ErrorCode.unknown_category, f"category '{hint}' is not in the catalog; known: {', '.join(available)}")
         return [slug]
 
-    def _view_prior(self, rgb: np.ndarray, inst: Instance):
-        """The rotation network's view prior for this instance; None (full search) without the
-        network or when its top bins are not confident enough."""
-        if self.pose_net is None:
-            return None
-        cfg = self.config
-        prior = self.pose_net.predict(rgb, inst.bbox, cfg.prior_top_bins, cfg.prior_radius)
-        return prior if prior.mass >= cfg.prior_min_mass else None
+    def _fuse_categories(self, inst: Instance, pred) -> Instance:
+        """The instance with its category belief combined with the rotation network's
+        (config.category_fusion: "detector" keeps the detector's, "pose" takes the network's,
+        "product" multiplies the two where both name a category)."""
+        mode = self.config.category_fusion
+        if pred is None or not pred.category_probs or mode == "detector":
+            return inst
+        probs = dict(pred.category_probs)
+        if mode == "product" and inst.category_probs:
+            probs = {c: p * inst.category_probs.get(c, 0.0) for c, p in probs.items()}
+        total = sum(probs.values())
+        if total <= 0:
+            return inst
+        probs = {c: p / total for c, p in probs.items()}
+        return replace(inst, category=max(probs, key=probs.get), category_probs=probs)
 
     def _detected_categories(self, inst: Instance, available: list[str]) -> list[str]:
         """The categories worth searching for this instance: the detector's likely ones (prob >=

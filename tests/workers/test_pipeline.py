@@ -109,3 +109,22 @@ def test_bad_options(small_pipeline):
         small_pipeline.estimate(_jpeg(), EstimateOptions(intrinsics=Intrinsics(fx=500, fy=500, cx=320, cy=240,
                                                                                width=1920, height=1080)))
     assert err.value.code == ErrorCode.invalid_intrinsics
+
+
+def test_several_objects_come_back_ordered_by_score(small_pipeline):
+    """A photo of 2-3 catalog objects (the multi-object yardstick's generator) with max_objects=3."""
+    from workers.bench.make import sample_models
+    from workers.bench.make_multi import make_multi_sample
+
+    models = sample_models(small_pipeline.catalog)
+    counts = []
+    for index in range(4):
+        jpg, _, inst, rec = make_multi_sample(models, seed=11, index=index)
+        K = np.asarray(rec["K"])
+        res = small_pipeline.estimate(jpg, EstimateOptions(max_objects=3, intrinsics=Intrinsics(
+            fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2])))
+        assert len(res.objects) <= 3
+        scores = [o.score for o in res.objects]
+        assert scores == sorted(scores, reverse=True)
+        counts.append(len(res.objects))
+    assert max(counts) >= 2, counts  # more than one object is found and returned

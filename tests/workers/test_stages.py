@@ -97,3 +97,36 @@ def test_fit_stage_estimates_focal_without_K(env):
     ratio = fit.K[0, 0] / fit.T_cam_from_canon[2, 3]
     ratio_gt = scene.K[0, 0] / scene.T_cam_from_canon[2, 3]
     assert abs(ratio / ratio_gt - 1) < 0.1
+
+
+def test_rotation_network_stage_on_a_real_render(env):
+    """The shipped PoseNet on a render: a view prior inside the cache's grid and the category."""
+    from cad_store import bins
+    from workers.stages.pose_net import PoseNetStage, default_weights
+
+    catalog, cache, by_name = env
+    stage = PoseNetStage(default_weights(), device="cpu")
+    scene = render_scene(catalog, by_name["car-kit/sedan"], 130, 10, -6)
+    prior = stage.predict(scene.rgb, mask_bbox(scene.mask))
+    assert prior.views and all(0 <= v < bins.N_VIEWS for v in prior.views)
+    assert 0 < prior.mass <= 1 and -180 <= prior.angles[2] < 180
+    assert abs(sum(prior.category_probs.values()) - 1) < 1e-4
+    assert max(prior.category_probs, key=prior.category_probs.get) == "car"
+
+
+def test_category_fusion_multiplies_the_two_beliefs(small_pipeline):
+    from dataclasses import replace
+
+    from workers.stages.detect import Instance
+    from workers.stages.pose_net import ViewPrior
+
+    inst = Instance((0, 0, 10, 10), np.ones((10, 10), bool), 0.9, "chair", {"chair": 0.6, "car": 0.4})
+    pred = ViewPrior((0.0, 0.0, 0.0), (0,), 0.1, {"chair": 0.2, "car": 0.8})
+    fused = small_pipeline._fuse_categories(inst, pred)
+    # product 0.12 vs 0.32 -> normalised 0.2727 / 0.7273 (by hand)
+    assert fused.category == "car" and fused.category_probs["car"] == pytest.approx(0.32 / 0.44)
+    small_pipeline.config = replace(small_pipeline.config, category_fusion="detector")
+    try:
+        assert small_pipeline._fuse_categories(inst, pred) is inst
+    finally:
+        small_pipeline.config = replace(small_pipeline.config, category_fusion="product")
