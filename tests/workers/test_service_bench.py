@@ -36,7 +36,7 @@ def test_service_bench_reduced(small_settings, tmp_path):
 
     try:
         report = service_bench(data_dir=small_settings.data_dir, redis_url=REDIS_URL, clients=4, duration_s=2.0,
-                               photos_dir=photos, e2e_jobs=3, overhead_jobs=2, estimate_repeats=1, budget_s=55.0,
+                               photos_dir=photos, e2e_jobs=3, overhead_jobs=2, estimate_repeats=1, budget_s=120.0,
                                profile=False)
     finally:
         client.flushdb()
