@@ -26,7 +26,7 @@ class PipelineConfig:
     pose_prior: bool = True  # ... and search only its top bins when it is confident
     prior_top_bins: int = 4  # (azimuth, elevation) bins taken from the network ...
     prior_radius: int = 1  # ... each with its neighbours within this many bins
-    prior_min_mass: float = 0.5  # top bins holding less probability than this: full search
+    prior_min_mass: float = 0.2  # top bins holding less probability than this: full search (0.5 / 0.2 / 0.0 measured)
     prior_inplane_range: float = 30.0  # degrees around the network's in-plane angle
     category_fusion: str = "product"  # detector | pose | product: whose category belief the search uses (measured)
     # retrieve (SM-AT / SM-NI)
