@@ -100,7 +100,9 @@ class Pipeline:
         return PoseNetStage(path, device=self.settings.device)
 
     def model_versions(self) -> dict[str, str]:
-        pose = MODEL_VERSIONS["pose"] + (f"+prior-{self.pose_net.version}" if self.pose_net else "")
+        pose = MODEL_VERSIONS["pose"]
+        if self.pose_net:  # the network names the category; with pose_prior it also narrows the search
+            pose += ("+prior-" if self.config.pose_prior else "+category-") + self.pose_net.version
         return {**MODEL_VERSIONS, "pose": pose, "detector": self.detector.version, "render_cache": self.cache.params.key(), "pipeline": self.config.version()}
 
     def ensure_render_model(self, cad_id: str) -> None:

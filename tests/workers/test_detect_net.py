@@ -74,10 +74,12 @@ def test_flat_image_has_no_confident_object_and_bad_input_is_refused(env):
 
 
 def test_wrong_weights_file_is_refused(tmp_path):
+    import torch
+
     from workers.nets.weights import save_checkpoint
 
-    path = save_checkpoint(tmp_path / "x.safetensors", {"w": __import__("torch").zeros(2)}, {"kind": "posenet"})
-    with pytest.raises(ValueError, match="not a SegNet"):
+    path = save_checkpoint(tmp_path / "x.safetensors", {"w": torch.zeros(2)}, {"kind": "posenet"})
+    with pytest.raises(ValueError, match="not a segnet"):
         NetDetector(path)
     with pytest.raises(FileNotFoundError):
         NetDetector(tmp_path / "missing.safetensors")

@@ -54,7 +54,7 @@ def test_scene_labels_agree_with_each_other(sprites):
             ys, xs = np.nonzero(m)
             assert r["bbox"] == [xs.min() - 0.5, ys.min() - 0.5, xs.max() + 0.5, ys.max() + 0.5]
             assert 0.3 <= r["visible_fraction"] <= 1.0 + 1e-9
-        assert np.all(sem[inst == 0] != cats.index("car") + 1) or np.any(sem == IGNORE)
+        assert np.all(np.isin(sem[inst == 0], [0, IGNORE]))  # outside counted objects: background or ignore
         t = encode(inst, sem)
         assert t["center"].max() <= 1.0 and (t["center"].max() > 0.5) == bool(recs)
     assert seen_multi

@@ -16,7 +16,7 @@ torchvision-format backbone state dict can be loaded from a file (``load_backbon
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import torch
 import torch.nn as nn
@@ -119,7 +119,6 @@ class SegNetLossWeights:
     dice: float = 1.0
     center: float = 200.0  # Panoptic-DeepLab's weight for the MSE heatmap loss
     offset: float = 1.0
-    extra: dict = field(default_factory=dict)
 
 
 def segnet_loss(out: dict, target: dict, w: SegNetLossWeights | None = None) -> dict[str, torch.Tensor]:

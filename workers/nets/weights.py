@@ -10,6 +10,8 @@ from pathlib import Path
 
 import torch
 
+SHIPPED_DIR = Path(__file__).resolve().parents[1] / "weights"  # the checkpoints shipped in the repo
+
 
 def save_checkpoint(path: str | Path, state_dict: dict, meta: dict) -> Path:
     """Write tensors (made contiguous, on CPU) + meta (JSON-serialisable) to a .safetensors file."""
@@ -48,3 +50,22 @@ def load_state_dict(path: str | Path) -> dict:
     if not isinstance(obj, dict):
         raise ValueError(f"{path} holds no state dict")
     return obj
+
+
+def resolve_device(device: str) -> torch.device:
+    """CADPOSE_DEVICE: "auto" = cuda when torch sees one, else cpu; or a torch device name."""
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+def load_network(path: str | Path, kind: str, config_cls, model_cls, device: str = "auto"):
+    """A network from a save_checkpoint file whose meta says `kind`, on `device`, in eval mode.
+    -> (model, config); ValueError for another kind, FileNotFoundError when missing."""
+    sd, meta = load_checkpoint(path)
+    if meta.get("kind") != kind:
+        raise ValueError(f"{path} is not a {kind} checkpoint (kind={meta.get('kind')!r})")
+    config = config_cls.from_dict(meta["config"])
+    model = model_cls(config)
+    model.load_state_dict(sd)
+    return model.to(resolve_device(device)).eval(), config

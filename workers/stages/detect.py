@@ -86,9 +86,3 @@ def make_detector(settings) -> Detector:
         return MaskRCNNDetector(MaskRCNNConfig(weights_path=str(settings.detector_weights), device=settings.device))
     raise ValueError(f"unknown CADPOSE_DETECTOR {kind!r}: net, maskrcnn or classical")
 
-
-def detect(rgb: np.ndarray, max_objects: int = 1, hint_bbox=None) -> list[Instance]:
-    """The classical detector as a plain function (kept for callers that need no weights)."""
-    from workers.stages.detect_classical import detect as classical
-
-    return classical(rgb, max_objects=max_objects, hint_bbox=hint_bbox)

@@ -376,6 +376,15 @@ def _sigmoid(x: float) -> float:
 # ----------------------------------------------------------------------------- entry point
 
 
+def segment_in_box(rgb: np.ndarray, box, p: Proposals, cfg: DetectConfig = DEFAULT_CONFIG) -> np.ndarray:
+    """GrabCut inside a client-style box (work px, pixel-edge, already clipped) -> (H, W) bool mask.
+    p: this image's proposal maps (compute them once per image when segmenting several boxes)."""
+    x0, y0, x1, y1 = box
+    prior = p.maps["avg"] if cfg.hint_use_prior else None
+    return clean_mask(_grabcut_in_box(rgb, (x0 + 0.5, y0 + 0.5, x1 + 0.5, y1 + 0.5), prior, p.scale, cfg,
+                                      cfg.hint_slack), cfg)
+
+
 def ranked_candidates(p: Proposals, cfg: DetectConfig = DEFAULT_CONFIG) -> list[tuple[float, tuple[int, int, int, int]]]:
     """(rank score, box in proposal px) for every candidate, best first."""
     scored = [(rank_score(box_features(p, b), cfg), b) for b in candidate_boxes(p.maps, cfg)]
@@ -395,9 +404,7 @@ def detect(rgb: np.ndarray, max_objects: int = 1, hint_bbox=None, config: Detect
     p = proposal_maps(rgb, cfg)
     if hint_bbox is not None:
         x0, y0, x1, y1 = clip_hint(hint_bbox, W, H)
-        box = (x0 + 0.5, y0 + 0.5, x1 + 0.5, y1 + 0.5)
-        prior = p.maps["avg"] if cfg.hint_use_prior else None
-        mask = clean_mask(_grabcut_in_box(rgb, box, prior, p.scale, cfg, cfg.hint_slack), cfg)
+        mask = segment_in_box(rgb, (x0, y0, x1, y1), p, cfg)
         bb = mask_bbox(mask) or (x0, y0, x1, y1)
         rank = rank_score(box_features(p, _to_proposal_px(bb, p)), cfg)
         score = _sigmoid(cfg.score_a * rank + cfg.score_b * mask_contrast(mask, p) + cfg.score_c)

@@ -23,33 +23,19 @@ import torch
 from cad_store.views import mask_bbox
 from workers.nets.segnet import SegNet, SegNetConfig
 from workers.nets.segnet_codec import DecodeParams, decode
-from workers.nets.weights import load_checkpoint
+from workers.nets.weights import SHIPPED_DIR, load_network
 from workers.stages.detect import Instance, clip_hint, check_rgb
-
-WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
-
+from workers.stages.detect_classical import proposal_maps, segment_in_box
 
 def default_weights() -> Path:
-    return WEIGHTS_DIR / "segnet-v1.safetensors"
-
-
-def resolve_device(device: str) -> torch.device:
-    if device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
+    return SHIPPED_DIR / "segnet-v1.safetensors"
 
 
 class NetDetector:
     def __init__(self, weights: str | Path, device: str = "auto", params: DecodeParams = DecodeParams(),
                  hint_margin: float = 0.5, hint_grabcut: bool = True, refine_grabcut: bool = False):
-        sd, meta = load_checkpoint(weights)
-        if meta.get("kind") != "segnet":
-            raise ValueError(f"{weights} is not a SegNet checkpoint (kind={meta.get('kind')!r})")
-        self.config = SegNetConfig.from_dict(meta["config"])
-        self.model = SegNet(self.config)
-        self.model.load_state_dict(sd)
-        self.device = resolve_device(device)
-        self.model.to(self.device).eval()
+        self.model, self.config = load_network(weights, "segnet", SegNetConfig, SegNet, device)
+        self.device = next(self.model.parameters()).device
         self.params = params
         self.hint_margin = hint_margin
         self.hint_grabcut = hint_grabcut  # client box: GrabCut's mask inside it (measured tighter), SegNet's category
@@ -93,15 +79,15 @@ class NetDetector:
         return Instance(bbox=bb, mask=mask, score=d.score, category=max(probs, key=probs.get) if probs else None,
                         category_probs=probs)
 
-    def _grabcut(self, rgb: np.ndarray, inst: Instance, box=None, enlarge: float = 0.0) -> Instance:
+    def _grabcut(self, rgb: np.ndarray, inst: Instance, maps, box=None, enlarge: float = 0.0) -> Instance:
         """inst with its mask re-segmented by GrabCut inside `box` (default: inst's box, enlarged by
-        `enlarge` about its centre); SegNet's score and category are kept."""
-        from workers.stages.detect_classical import detect as classical
-
+        `enlarge` about its centre); SegNet's score and category are kept. maps: proposal_maps(rgb)."""
+        H, W = rgb.shape[:2]
         x0, y0, x1, y1 = box or inst.bbox
         dx, dy = (x1 - x0) * enlarge / 2, (y1 - y0) * enlarge / 2
-        (g,) = classical(rgb, hint_bbox=(x0 - dx, y0 - dy, x1 + dx, y1 + dy))
-        return Instance(bbox=g.bbox, mask=g.mask, score=inst.score, category=inst.category,
+        clipped = clip_hint((x0 - dx, y0 - dy, x1 + dx, y1 + dy), W, H)
+        mask = segment_in_box(rgb, clipped, maps)
+        return Instance(bbox=mask_bbox(mask) or clipped, mask=mask, score=inst.score, category=inst.category,
                         category_probs=inst.category_probs)
 
     # -- the Detector interface ----------------------------------------------------------------
@@ -111,7 +97,10 @@ class NetDetector:
         if hint_bbox is None:
             out = [self._instance(d) for d in self._run(rgb)]
             out = [i for i in out if i is not None][: max(1, int(max_objects))]
-            return [self._grabcut(rgb, i, enlarge=0.05) for i in out] if self.refine_grabcut else out
+            if not self.refine_grabcut or not out:
+                return out
+            maps = proposal_maps(rgb)  # once per image, shared by every box
+            return [self._grabcut(rgb, i, maps, enlarge=0.05) for i in out]
         x0, y0, x1, y1 = clip_hint(hint_bbox, W, H)
         m = self.hint_margin * max(x1 - x0, y1 - y0)
         cx0, cy0 = int(max(0, np.floor(x0 - m))), int(max(0, np.floor(y0 - m)))
@@ -123,7 +112,8 @@ class NetDetector:
             if inst is not None and inst.mask.sum() > best_px:
                 best, best_px = inst, int(inst.mask.sum())
         if self.hint_grabcut:
-            return [self._grabcut(rgb, best or Instance((x0, y0, x1, y1), np.zeros((H, W), bool), 0.0), box=(x0, y0, x1, y1))]
+            keep = best or Instance((x0, y0, x1, y1), np.zeros((H, W), bool), 0.0)
+            return [self._grabcut(rgb, keep, proposal_maps(rgb), box=(x0, y0, x1, y1))]
         if best is None:  # nothing segmented inside the client's box: keep the box itself
             box = np.zeros((H, W), bool)
             box[int(np.ceil(y0)):int(np.floor(y1)) + 1, int(np.ceil(x0)):int(np.floor(x1)) + 1] = True

@@ -1,9 +1,10 @@
 """Rotation stage: the object's viewpoint (azimuth, elevation bin + in-plane angle).
 
-Until the pose network lands, the estimate is a real search: the object's mask, normalised in a
-rotation-covariant frame (cad_store/views.py), is compared by IoU against the cached silhouettes
-of every view of every candidate model, with the query rotated over in-plane angles. Returns
-ranked hypotheses; the retrieve stage disambiguates them with local features.
+The object's mask, normalised in a rotation-covariant frame (cad_store/views.py), is compared by
+IoU against the cached silhouettes of the candidate models' views, with the query rotated over
+in-plane angles. With the rotation network's prior (workers/stages/pose_net.py) only its views,
+near its in-plane angle, are searched; without it, all 288. Returns ranked hypotheses; the
+retrieve stage disambiguates them with local features.
 """
 from __future__ import annotations
 

@@ -18,12 +18,11 @@ import torch
 from cad_store import bins
 from cad_store.views import bbox_crop
 from workers.nets.posenet import PoseNet, PoseNetConfig, decode_angles, top_bins
-from workers.nets.weights import load_checkpoint
-from workers.stages.detect_net import WEIGHTS_DIR, resolve_device
+from workers.nets.weights import SHIPPED_DIR, load_network
 
 
 def default_weights() -> Path:
-    return WEIGHTS_DIR / "posenet-v1.safetensors"
+    return SHIPPED_DIR / "posenet-v1.safetensors"
 
 
 @dataclass(frozen=True)
@@ -36,14 +35,8 @@ class ViewPrior:
 
 class PoseNetStage:
     def __init__(self, weights: str | Path, device: str = "auto"):
-        sd, meta = load_checkpoint(weights)
-        if meta.get("kind") != "posenet":
-            raise ValueError(f"{weights} is not a PoseNet checkpoint (kind={meta.get('kind')!r})")
-        self.config = PoseNetConfig.from_dict(meta["config"])
-        self.model = PoseNet(self.config)
-        self.model.load_state_dict(sd)
-        self.device = resolve_device(device)
-        self.model.to(self.device).eval()
+        self.model, self.config = load_network(weights, "posenet", PoseNetConfig, PoseNet, device)
+        self.device = next(self.model.parameters()).device
         self.version = f"{self.config.version}-{self.config.variant}-{Path(weights).stem}"
 
     def predict(self, rgb: np.ndarray, bbox, top_k: int = 4, radius: int = 1) -> ViewPrior:

@@ -14,6 +14,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from workers.nets.weights import save_checkpoint
@@ -30,6 +31,31 @@ class TrainParams:
     ckpt_every: int = 250
     workers: int = 1  # sample-generating processes
     threads: int = 2  # torch threads of the training process
+
+
+class SeededSpriteDataset(torch.utils.data.Dataset):
+    """Sample i of a run drawn from SeedSequence([seed, i]) over the sprite bank and a background
+    bank; the bank (SeedSequence([seed, bank_key])) is built lazily in each DataLoader worker, the
+    same everywhere. Subclasses say what one sample is (``sample``)."""
+
+    bank_key = 10**9
+
+    def __init__(self, sprites: list, categories: list[str], params, seed: int, length: int):
+        self.sprites, self.categories, self.params, self.seed, self.length = sprites, categories, params, seed, length
+        self._bank = None
+
+    def __len__(self) -> int:
+        return self.length
+
+    def __getitem__(self, i: int):
+        if self._bank is None:
+            from workers.training.scenes import BackgroundBank
+
+            self._bank = BackgroundBank(np.random.default_rng(np.random.SeedSequence([self.seed, self.bank_key])))
+        return self.sample(np.random.default_rng(np.random.SeedSequence([self.seed, int(i)])), self._bank)
+
+    def sample(self, rng: np.random.Generator, bank):
+        raise NotImplementedError
 
 
 def lr_at(step: int, p: TrainParams) -> float:

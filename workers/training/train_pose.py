@@ -4,32 +4,23 @@ from __future__ import annotations
 from dataclasses import asdict
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from workers.nets.pose_losses import PoseLossWeights, pose_loss
 from workers.nets.posenet import PoseNet, PoseNetConfig, load_backbone
-from workers.training.loop import TrainParams, train
+from workers.training.loop import SeededSpriteDataset, TrainParams, train
 from workers.training.pose_crops import PoseCropParams, make_pose_crop
-from workers.training.scenes import BackgroundBank
-from workers.training.sprites import SpriteParams, SpriteSet, build_sprite_bank
+from workers.training.sprites import SpriteParams, build_sprite_bank
 
 
-class PoseCropDataset(torch.utils.data.Dataset):
-    """Crop i -> (image (3, S, S) float 0..255, target: azimuth/elevation/inplane degrees, category)."""
+class PoseCropDataset(SeededSpriteDataset):
+    """Crop i -> (image (3, S, S) float 0..255, target: azimuth/elevation/inplane degrees, category);
+    params: PoseCropParams."""
 
-    def __init__(self, sprites: list[SpriteSet], categories: list[str], crop: PoseCropParams, seed: int, length: int):
-        self.sprites, self.categories, self.crop, self.seed, self.length = sprites, categories, crop, seed, length
-        self._bank = None
+    bank_key = 10**9 + 1  # a background bank of its own (the shipped checkpoint was trained with it)
 
-    def __len__(self) -> int:
-        return self.length
-
-    def __getitem__(self, i: int):
-        if self._bank is None:
-            self._bank = BackgroundBank(np.random.default_rng(np.random.SeedSequence([self.seed, 10**9 + 1])))
-        rng = np.random.default_rng(np.random.SeedSequence([self.seed, int(i)]))
-        img, lab = make_pose_crop(self.sprites, self.categories, self._bank, rng, self.crop)
+    def sample(self, rng, bank):
+        img, lab = make_pose_crop(self.sprites, self.categories, bank, rng, self.params)
         target = {k: torch.tensor(lab[k], dtype=torch.float32) for k in ("azimuth", "elevation", "inplane")}
         target["category"] = torch.tensor(lab["category"], dtype=torch.long)
         return torch.from_numpy(img).permute(2, 0, 1).float(), target
