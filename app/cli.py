@@ -184,7 +184,8 @@ def cmd_estimate(args) -> int:
     data = Path(args.photo).read_bytes()
     bbox = [float(x) for x in args.bbox.split(",")] if args.bbox else None
     options = EstimateOptions(intrinsics=_parse_intrinsics(args.intrinsics), category=args.category,
-                              max_objects=args.max_objects, bbox=bbox, scorer=Scorer(args.scorer))
+                              max_objects=args.max_objects, bbox=bbox,
+                              **({"scorer": Scorer(args.scorer)} if args.scorer else {}))
     pipeline = Pipeline()
     est = pipeline.estimate_detailed(data, options)
     print(est.result.model_dump_json(indent=2))
@@ -231,6 +232,17 @@ def cmd_bench(args) -> int:
         ensure_ready()
         print(run_bench(Path(args.set), limit=args.limit, overlays=args.overlays, hints=args.hints,
                         feature_kind=args.features, detector=args.detector, prior=not args.no_prior))
+    elif args.action == "fit-scorer":
+        from workers.bench.fit_scorer import run_fit_scorer
+
+        ensure_ready()
+        print(run_fit_scorer(Path(args.set), limit=args.limit, from_rows=args.rows, top=args.top,
+                             rerank_renders=args.rerank_renders))
+    elif args.action == "correlate":
+        from workers.bench.correlation import correlate_estimators
+
+        ensure_ready()
+        print(correlate_estimators(Path(args.set), limit=args.limit, scorer=args.scorer))
     elif args.action == "cache":
         from workers.bench.cache_bench import cache_bench
 
@@ -316,7 +328,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--category")
     e.add_argument("--bbox", help="x0,y0,x1,y1 if the object is already detected")
     e.add_argument("--max-objects", type=int, default=1)
-    e.add_argument("--scorer", default="sm-at", choices=["sm-at", "sm-ni"])
+    e.add_argument("--scorer", default=None, choices=["sm-at", "sm-ni", "fused"],
+                   help="retrieval ranking (default: the service's, EstimateOptions.scorer)")
     e.add_argument("--overlay", help="write the photo with the model drawn over it (PNG)")
     e.add_argument("--quiet", action="store_true")
     e.set_defaults(func=cmd_estimate)
@@ -378,6 +391,16 @@ def build_parser() -> argparse.ArgumentParser:
                     help="use the render cache of this local feature (built if missing) instead of the default")
     br.add_argument("--detector", choices=["net", "maskrcnn", "classical"], help="instead of CADPOSE_DETECTOR")
     br.add_argument("--no-prior", action="store_true", help="full rotation search even with the rotation network")
+    bfs = bsub.add_parser("fit-scorer", help="fit the fused scorer's weights on a tuning set (render it with --seed 1)")
+    bfs.add_argument("--set", default="out/bench/tune")
+    bfs.add_argument("--limit", type=int)
+    bfs.add_argument("--rows", action="store_true", help="refit from the rows a previous run saved next to the set")
+    bfs.add_argument("--top", type=int, default=4, help="rerank_top the confidence is calibrated for")
+    bfs.add_argument("--rerank-renders", type=int, default=1, help="the candidates' refinement budget to fit for")
+    bc = bsub.add_parser("correlate", help="Eq. 32 / Table 7: silhouette search vs network prior, rank difference per pose-quality class")
+    bc.add_argument("--set", default="out/bench/default")
+    bc.add_argument("--limit", type=int)
+    bc.add_argument("--scorer", default="sm-at", choices=["sm-at", "sm-ni", "fused"])
     bsub.add_parser("cache", help="time the cache build and (category, bin) lookups")
     bf = bsub.add_parser("features", help="compare local features for retrieval")
     bf.add_argument("--categories", default="chair,car")

@@ -39,10 +39,16 @@ IntrinsicsSource = Literal["client", "exif", "estimated"]
 
 
 class Scorer(str, Enum):
-    """Retrieval ranking: the paper's two scorers (PAPER.md Eqs. 16-24)."""
+    """Retrieval ranking: the paper's two scorers (PAPER.md Eqs. 16-24) and the project's own,
+    `fused`: render-and-compare silhouette agreement after refinement, fused with the feature
+    evidence by weights fitted on a tuning set (workers/stages/rerank.py)."""
 
     sm_at = "sm-at"
     sm_ni = "sm-ni"
+    fused = "fused"
+
+
+PAPER_SCORERS = (Scorer.sm_at, Scorer.sm_ni)
 
 
 class EstimateOptions(BaseModel):
@@ -52,7 +58,7 @@ class EstimateOptions(BaseModel):
     category: str | None = None
     max_objects: int = Field(default=1, ge=1, le=10)
     bbox: list[float] | None = None
-    scorer: Scorer = Scorer.sm_at
+    scorer: Scorer = Scorer.fused
 
     @field_validator("bbox")
     @classmethod
@@ -86,6 +92,18 @@ class Candidate(BaseModel):
     name: str | None = None
 
 
+class PoseAlternative(BaseModel):
+    """Another hypothesis for the same object: another model, or the chosen model seen from
+    another view (a front/back flip), each placed and refined like the answer."""
+
+    cad_id: str
+    name: str | None = None
+    score: float = Field(description="fused score: probability that this is the object's model and pose")
+    silhouette_iou: float
+    pose: Matrix4
+    rotation: Rotation
+
+
 class DetectedObject(BaseModel):
     cad_id: str
     category: str
@@ -101,6 +119,10 @@ class DetectedObject(BaseModel):
     quaternion: list[float]
     candidates: list[Candidate]
     silhouette_iou: float | None = None
+    symmetry_order: int = Field(1, description="rotational symmetry of the model about its up axis: 1 none, "
+                                "n = n-fold, 0 = continuous; the pose given is the equivalent one that faces the "
+                                "camera most")
+    alternatives: list[PoseAlternative] = Field(default_factory=list, description="other hypotheses, best first")
 
 
 class Result(BaseModel):

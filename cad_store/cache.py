@@ -3,8 +3,9 @@
 Per view it stores the F x F bbox-normalised colour crop (gray), its silhouette mask, depth
 (half resolution, float16, metres), the crop intrinsics K (fx, fy, cx, cy of that crop render),
 the crop box in the base camera (normalised image coordinates), a rotation-covariant silhouette
-descriptor and the local features of the crop. In-plane rotation is not rendered: the stages
-rotate 2D silhouettes / keypoints instead (as GigaPose does).
+descriptor and the local features of the crop; per model also its rotational symmetry order
+about +z (cad_store/symmetry.py), detected from those depth maps at build time. In-plane
+rotation is not rendered: the stages rotate 2D silhouettes / keypoints instead (as GigaPose does).
 
 Files: <cache_dir>/<CACHE_KEY>/<cad_id>-<params>.npz. CACHE_KEY hashes the cache format, renderer,
 feature kind/version and the view parameters, so a change to any of them invalidates everything;
@@ -27,9 +28,10 @@ from cad_store.features import FEATURE_VERSION, Features, extract
 from cad_store.frames import make_transform, view_rotation
 from cad_store.ingest import PreparedModel
 from cad_store.render import RENDERER_VERSION, get_renderer
+from cad_store.symmetry import NO_SYMMETRY, Symmetry, detect_symmetry
 from cad_store.views import bbox_crop_affine, silhouette_descriptor
 
-CACHE_FORMAT = 1
+CACHE_FORMAT = 2  # 2: per-model symmetry order
 
 
 @dataclass(frozen=True)
@@ -119,6 +121,7 @@ def build_model_views(key: str, prepared: PreparedModel, params: CacheParams, pr
         "radius": np.float64(prepared.radius),
         "hull": prepared.hull_vertices.astype(np.float64),
         "T_canon_from_model": prepared.T_canon_from_model,
+        "sym_order": np.int64(detect_symmetry(depth, radius=prepared.radius).order),
     }
 
 
@@ -146,6 +149,7 @@ class ModelViews:
     kp_off: np.ndarray
     path: Path
     binary: bool = False
+    symmetry: Symmetry = NO_SYMMETRY  # rotational symmetry about canonical +z (cad_store/symmetry.py)
     _npz: object = field(default=None, repr=False)
 
     def features(self, view: int) -> Features:
@@ -197,6 +201,7 @@ class RenderCache:
                 kp_off=z["kp_off"],
                 path=path,
                 binary=self.params.feature_kind != "sift",
+                symmetry=Symmetry(int(z["sym_order"])),
             )
         self.models[info.cad_id] = mv
         self._by_category.setdefault(info.category, [])

@@ -54,7 +54,8 @@ class Renderer:
 
         self._pyrender = pyrender
         self._renderer = None
-        self._meshes: dict[str, list] = {}
+        self._scenes: dict[str, tuple] = {}  # key -> (scene, camera node, light node)
+        self._depth_scenes: dict[str, tuple] = {}  # key -> (merged-mesh scene, camera node)
         self._lock = threading.Lock()
 
     def _ensure(self, width: int, height: int):
@@ -67,15 +68,33 @@ class Renderer:
         return self._renderer
 
     def has_model(self, key: str) -> bool:
-        return key in self._meshes
+        return key in self._scenes
 
     def add_model(self, key: str, parts) -> None:
-        """Register trimesh parts (canonical frame) under `key`; no-op when already present."""
-        if key not in self._meshes:
-            self._meshes[key] = [self._pyrender.Mesh.from_trimesh(p, smooth=False) for p in parts]
+        """Register trimesh parts (canonical frame) under `key`; no-op when already present.
+        Each model keeps its own scene (meshes, camera, light nodes): a render only moves the
+        camera and light, which costs a fraction of building a scene per call."""
+        if key in self._scenes:
+            return
+        import trimesh
+
+        pr = self._pyrender
+        scene = pr.Scene(bg_color=[0, 0, 0, 0])
+        for p in parts:
+            scene.add(pr.Mesh.from_trimesh(p, smooth=False))
+        cam = scene.add(pr.IntrinsicsCamera(1.0, 1.0, 0.0, 0.0))
+        light = scene.add(pr.DirectionalLight())
+        self._scenes[key] = (scene, cam, light)
+        # depth-only renders need no materials: all parts as one plain mesh, one draw call
+        # (refinement renders a model ~40 times per placement; models have up to dozens of parts)
+        merged = trimesh.util.concatenate([trimesh.Trimesh(p.vertices, p.faces, process=False) for p in parts])
+        depth_scene = pr.Scene(bg_color=[0, 0, 0, 0])
+        depth_scene.add(pr.Mesh.from_trimesh(merged, smooth=False))
+        self._depth_scenes[key] = (depth_scene, depth_scene.add(pr.IntrinsicsCamera(1.0, 1.0, 0.0, 0.0)))
 
     def drop_model(self, key: str) -> None:
-        self._meshes.pop(key, None)
+        self._scenes.pop(key, None)
+        self._depth_scenes.pop(key, None)
 
     def render(
         self,
@@ -92,15 +111,18 @@ class Renderer:
         pr = self._pyrender
         with self._lock:
             renderer = self._ensure(width, height)
-            scene = pr.Scene(bg_color=[0, 0, 0, 0], ambient_light=[light.ambient] * 3)
-            for mesh in self._meshes[key]:
-                scene.add(mesh)
+            scene, cam_node, light_node = self._scenes[key]
+            if not color:
+                scene, cam_node = self._depth_scenes[key]
             # pyrender's IntrinsicsCamera measures cx, cy in GL pixel units (pixel centres at +0.5).
-            cam = pr.IntrinsicsCamera(K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5, znear=znear, zfar=zfar)
+            cam = cam_node.camera
+            cam.fx, cam.fy, cam.cx, cam.cy = K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5
+            cam.znear, cam.zfar = znear, zfar
             flip = np.diag([1.0, -1.0, -1.0, 1.0])
             cam_pose = np.linalg.inv(T_cam_from_canon) @ flip  # T_canon_from_camGL
-            scene.add(cam, pose=cam_pose)
+            scene.set_pose(cam_node, cam_pose)
             if color:
+                scene.ambient_light = np.array([light.ambient] * 3)
                 d = np.asarray(light.direction_cam, float)
                 d = d / np.linalg.norm(d)
                 # DirectionalLight shines along its node's -z; build a GL frame whose -z is `d` (cv coords).
@@ -109,10 +131,9 @@ class Renderer:
                 R_light_cv = rotation_between(np.array([0.0, 0.0, 1.0]), d)  # cv: z forward
                 light_pose_cam_gl = np.eye(4)
                 light_pose_cam_gl[:3, :3] = flip[:3, :3] @ R_light_cv @ flip[:3, :3]
-                scene.add(
-                    pr.DirectionalLight(color=np.asarray(light.color), intensity=light.intensity),
-                    pose=cam_pose @ light_pose_cam_gl,
-                )
+                light_node.light.color = np.asarray(light.color, float)
+                light_node.light.intensity = light.intensity
+                scene.set_pose(light_node, cam_pose @ light_pose_cam_gl)
                 rgb, depth = renderer.render(scene)
                 return np.ascontiguousarray(rgb[..., :3]), depth.astype(np.float32)
             depth = renderer.render(scene, flags=pr.RenderFlags.DEPTH_ONLY)

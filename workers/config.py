@@ -36,6 +36,13 @@ class PipelineConfig:
     ransac_threshold_frac: float = 0.033  # of the crop side: 20 px at DELF's ~600 px
     ransac_iters: int = 500
     min_inliers: int = 4
+    # fused scorer (workers/stages/rerank.py): logistic weights (b, refined IoU, silhouette IoU,
+    # log(1 + inliers), s_AT, ncc, colour) fitted by `cadpose bench fit-scorer` on the tuning set
+    fused_weights: tuple[float, ...] = (-12.52, 2.303, 3.598, -0.304, 1.958, 0.522, 7.446)
+    confidence_calibration: tuple[float, float] = (0.684, 1.145)  # confidence = sigmoid(a * logit + c) (Platt)
+    rerank_top: int = 4  # candidates placed and compared by rendering (measured 1-5 and all)
+    second_view: bool = False  # also place the chosen model at its best other view, keep the better (on: Acc30 48.6 -> 45.1 %)
+    max_alternatives: int = 3  # pose hypotheses returned besides the answer
     # fit
     f_grid: tuple[float, float, float] = (50.0, 1480.0, 20.0)  # paper: f in {50, 70, ..., 1480} (crop px)
     tz_grid: tuple[float, float, float] = (0.05, 1.95, 0.05)  # paper: unit-size model
@@ -44,6 +51,13 @@ class PipelineConfig:
     f_tie_iou: float = 0.02  # IoU within this of the best counts as a tie
     fov_range_deg: tuple[float, float] = (25.0, 110.0)  # plausible camera FOV (long side) for estimated f
     depth_steps: int = 241  # known-K depth search resolution
+    # refine (render-and-compare of the 6-DoF pose against the mask, workers/stages/refine.py)
+    refine: bool = True
+    refine_size: int = 112  # crop side (px) of the depth-only renders
+    refine_margin: float = 0.25  # crop = box side * (1 + 2 margin)
+    rerank_renders: int = 1  # render budget of each candidate's refinement (1 = placed, not refined; 1 and 40 measured)
+    refine_renders: int = 30  # ... of the chosen one's final refinement
+    refine_rot_step_deg: float = 6.0  # first rotation step (final refinement: half); halves down to 0.75
 
     def version(self) -> str:
         blob = json.dumps(asdict(self), sort_keys=True)

@@ -13,19 +13,22 @@ import cv2
 import numpy as np
 
 from app.errors import CadposeError, ErrorCode
-from app.schemas import EstimateOptions, ImageSize, Intrinsics, JobStage, Result
+from app.schemas import EstimateOptions, ImageSize, Intrinsics, JobStage, PoseAlternative, Result, Rotation, Scorer
 from app.settings import Settings, get_settings
 from cad_store.bins import view_angles
 from cad_store.cache import ModelViews, RenderCache
 from cad_store.catalog import Catalog
-from cad_store.frames import rot_z, view_rotation
+from cad_store.frames import make_transform, rot_z, rotation_between, rotation_to_angles, view_rotation
+from cad_store.symmetry import canonical_equivalent, symmetric_geodesic_deg
 from cad_store.render import get_renderer
 from workers.config import DEFAULT_CONFIG, PipelineConfig
-from workers.stages.assemble import assemble_object
+from workers.stages.assemble import assemble_object, round_matrix
 from workers.stages.decode import DecodedImage, decode_image
 from workers.stages.detect import Detector, Instance, make_detector
 from workers.stages.fit import FitResult, fit_pose
-from workers.stages.pose import RotationHypothesis, estimate_rotation
+from workers.stages.refine import CropView, appearance_scores, crop_intrinsics, mask_iou, refine_pose
+from workers.stages.pose import RotationHypothesis, distinct_views, estimate_rotation
+from workers.stages.rerank import logit, rerank, sigmoid as _sigmoid
 from workers.stages.retrieve import CandidateScore, category_evidence, make_query, retrieve
 
 MODEL_VERSIONS = {"pose": "silhouette-search-1"}
@@ -44,6 +47,7 @@ class ObjectEstimate:
     R_virtual: np.ndarray
     fit: FitResult
     silhouette_iou: float
+    alternatives: list = field(default_factory=list)  # (CandidateScore, FitResult) placed, best first
 
 
 @dataclass
@@ -70,6 +74,7 @@ class Pipeline:
         self.catalog = catalog or Catalog.from_settings(self.settings)
         self.cache = cache or RenderCache(self.settings.cache_dir)
         self._renderer = get_renderer()
+        self.rank_all_scorers = False  # the benchmark ranks by every scorer, whichever is requested
         self.reload()
 
     def reload(self) -> int:
@@ -263,27 +268,116 @@ class Pipeline:
             evidence = category_evidence(query, hyps, self.cache, cfg)
             if evidence and evidence[0][1] > 0:
                 chosen_cats = [evidence[0][0]]
-        rankings = retrieve(query, hyps, self.cache, chosen_cats, cfg)
-        ranked = rankings[options.scorer]
+        own_hyp: dict[str, RotationHypothesis] = {}
+        for h in hyps:  # sorted best first: each model's best silhouette hypothesis
+            own_hyp.setdefault(h.cad_id, h)
+        rankings = {s: [replace(c, sil_iou=own_hyp[c.cad_id].iou if c.cad_id in own_hyp else 0.0) for c in lst]
+                    for s, lst in retrieve(query, hyps, self.cache, chosen_cats, cfg).items()}
         timings["retrieve"] += _ms(t)
-        if not ranked:
+        if not rankings[Scorer.sm_at]:
             return None
-        best = ranked[0]
-        if best.inliers == 0:  # no feature evidence at all: trust the silhouette search
-            h = hyps[0]
-            best = next((c for c in ranked if c.cad_id == h.cad_id), best)
-            best = CandidateScore(best.cad_id, best.category, best.name, h.view, h.inplane, 0, 0.0, 0.0, None)
-        model = self.cache.models[best.cad_id]
 
-        t = time.perf_counter()
-        a, e = view_angles(best.view)
-        R_virtual = rot_z(best.inplane) @ view_rotation(a, e, 0.0)
+        crop = CropView.of(img.rgb, inst.mask, inst.bbox, cfg.refine_size, cfg.refine_margin)
         bbox_orig = _to_original(inst.bbox, img)
+        placements: dict[str, tuple[CandidateScore, FitResult]] = {}
+
+        def place(c: CandidateScore) -> CandidateScore:
+            """c fitted and coarsely refined at its feature view, or at its model's best
+            silhouette view when features gave nothing."""
+            h = own_hyp.get(c.cad_id)
+            if h is not None and c.inliers == 0:
+                c = replace(c, view=h.view, inplane=h.inplane)
+            t0 = time.perf_counter()
+            placements[c.cad_id] = self._place(c, crop, bbox_orig, img, K_known)
+            timings["fit"] += _ms(t0)
+            return placements[c.cad_id][0]
+
+        if options.scorer == Scorer.fused or self.rank_all_scorers:
+            rankings[Scorer.fused] = rerank(rankings[Scorer.sm_at], place, cfg.fused_weights, cfg.rerank_top)
+        ranked = rankings[options.scorer]
+        best = ranked[0]
+        if options.scorer != Scorer.fused and best.inliers == 0 and hyps[0].cad_id in own_hyp:
+            # no feature evidence at all: trust the silhouette search's model
+            best = next((c for c in ranked if c.cad_id == hyps[0].cad_id), best)
+        if best.cad_id not in placements:
+            place(best)
+        model = self.cache.models[best.cad_id]
+        chosen = placements.pop(best.cad_id)
+        alternatives = list(placements.values())
+        if cfg.second_view:  # the chosen model from its best other silhouette view (front/back flips)
+            other = self._other_view(chosen[0], [h for h in hyps if h.cad_id == best.cad_id], model.symmetry)
+            if other is not None:
+                t0 = time.perf_counter()
+                flipped = self._place(other, crop, bbox_orig, img, K_known)
+                timings["fit"] += _ms(t0)
+                w = cfg.fused_weights
+                if logit(flipped[0], w) > logit(chosen[0], w):
+                    chosen, flipped = flipped, chosen
+                alternatives.append(flipped)
+        t0 = time.perf_counter()
+        placed, fit = self._polish(*chosen, crop, img)
+        timings["fit"] += _ms(t0)
+        best = replace(best, view=placed.view, inplane=placed.inplane, refined_iou=placed.refined_iou,
+                       ncc=placed.ncc, colour=placed.colour)
+        fit = replace(fit, T_cam_from_canon=_facing(fit.T_cam_from_canon, model.symmetry))
+        alternatives = [(c, replace(f, T_cam_from_canon=_facing(f.T_cam_from_canon, self.cache.models[c.cad_id].symmetry)))
+                        for c, f in sorted(alternatives, key=lambda a: -logit(a[0], cfg.fused_weights))]
+        return ObjectEstimate(inst, hyps, ranked, rankings, best, model, virtual_rotation(fit.T_cam_from_canon),
+                              fit, placed.refined_iou, alternatives[: cfg.max_alternatives])
+
+    @staticmethod
+    def _other_view(c: CandidateScore, own: list[RotationHypothesis], sym) -> CandidateScore | None:
+        """c at the best of its model's silhouette hypotheses that is a different pose: at least
+        two bins from c's view and not the same pose under the model's symmetry."""
+        R_c = rot_z(c.inplane) @ view_rotation(*view_angles(c.view), 0.0)
+        for h in own:
+            far = distinct_views([replace(h, view=c.view), h], 2)
+            if len(far) < 2:
+                continue
+            R_h = rot_z(h.inplane) @ view_rotation(h.azimuth, h.elevation, 0.0)
+            if symmetric_geodesic_deg(R_h, R_c, sym) > 30.0:
+                return replace(c, view=h.view, inplane=h.inplane)
+        return None
+
+    def _place(self, c: CandidateScore, crop: CropView, bbox_orig, img: DecodedImage,
+               K_known) -> tuple[CandidateScore, FitResult]:
+        """Fit (translation, focal) candidate c at its view to bbox_orig (original pixels), refine
+        it coarsely (config.rerank_renders) against the crop and compare its colour render with
+        the photo. Returns c with refined_iou / ncc / colour set, and the fit at the refined pose."""
+        cfg = self.config
+        model = self.cache.models[c.cad_id]
+        a, e = view_angles(c.view)
+        R_virtual = rot_z(c.inplane) @ view_rotation(a, e, 0.0)
         fit = fit_pose(model.hull, R_virtual, bbox_orig, (img.original_width, img.original_height), K_known, cfg)
-        sil_iou = self.rendered_iou(model.cad_id, fit.T_cam_from_canon, fit.K, inst.mask,
-                                    (img.original_width, img.original_height))
-        timings["fit"] += _ms(t)
-        return ObjectEstimate(inst, hyps, ranked, rankings, best, model, R_virtual, fit, sil_iou)
+        render, K_crop = self._crop_renderer(c.cad_id, fit.K, crop, img)
+        T = fit.T_cam_from_canon
+        if cfg.refine and cfg.rerank_renders > 1:
+            T = refine_pose(render, T, K_crop, crop.target, max_renders=cfg.rerank_renders,
+                            rot_step_deg=cfg.refine_rot_step_deg).T_cam_from_canon
+        rgb, depth = self._renderer.render(c.cad_id, T, K_crop, cfg.refine_size, cfg.refine_size)
+        iou = mask_iou(depth > 0, crop.target)  # the colour render's depth: no extra render
+        ncc, colour = appearance_scores(crop.rgb, rgb, crop.target, depth > 0)
+        return replace(c, refined_iou=iou, ncc=ncc, colour=colour), replace(fit, T_cam_from_canon=T)
+
+    def _polish(self, c: CandidateScore, fit: FitResult, crop: CropView, img: DecodedImage):
+        """The chosen placement refined further (config.refine_renders, finer first steps)."""
+        cfg = self.config
+        render, K_crop = self._crop_renderer(c.cad_id, fit.K, crop, img)
+        if not cfg.refine:
+            return c, fit
+        r = refine_pose(render, fit.T_cam_from_canon, K_crop, crop.target, max_renders=cfg.refine_renders,
+                        rot_step_deg=cfg.refine_rot_step_deg / 2)
+        return replace(c, refined_iou=r.iou), replace(fit, T_cam_from_canon=r.T_cam_from_canon)
+
+    def _crop_renderer(self, cad_id: str, K: np.ndarray, crop: CropView, img: DecodedImage):
+        """(render(T, K_crop) -> silhouette in the crop, K_crop) for original-image intrinsics K."""
+        self.ensure_render_model(cad_id)
+        S = self.config.refine_size
+
+        def render(T_, K_):
+            return self._renderer.render(cad_id, T_, K_, S, S, color=False)[1] > 0
+
+        return render, crop_intrinsics(K, crop.C @ work_from_original(img))
 
     def rendered_iou(self, cad_id: str, T_cam_from_canon: np.ndarray, K: np.ndarray, mask: np.ndarray,
                      image_size: tuple[int, int], max_side: int = 400) -> float:
@@ -305,12 +399,40 @@ class Pipeline:
     def _assemble(self, img: DecodedImage, o: ObjectEstimate, options: EstimateOptions):
         mask_orig = cv2.resize(o.instance.mask.astype(np.uint8), (img.original_width, img.original_height),
                                interpolation=cv2.INTER_NEAREST) > 0
-        a, e = view_angles(o.best.view)
+        w = self.config.fused_weights
+        a, b = self.config.confidence_calibration
+        alternatives = [
+            PoseAlternative(cad_id=c.cad_id, name=c.name, score=round(_sigmoid(a * logit(c, w) + b), 4),
+                            silhouette_iou=round(float(c.refined_iou), 4),
+                            pose=round_matrix(f.T_cam_from_canon @ self.cache.models[c.cad_id].T_canon_from_model),
+                            rotation=Rotation(**dict(zip(("azimuth", "elevation", "inplane"), (
+                                round(x, 3) for x in rotation_to_angles(virtual_rotation(f.T_cam_from_canon)))))))
+            for c, f in o.alternatives
+        ]
         return assemble_object(
             o.best, o.ranked, options.scorer, o.fit.T_cam_from_canon, o.model.T_canon_from_model,
-            (a, e, o.best.inplane), _to_original(o.instance.bbox, img), mask_orig,
-            score=o.best.score(options.scorer), confidence=o.silhouette_iou, silhouette_iou=o.silhouette_iou,
+            rotation_to_angles(o.R_virtual), _to_original(o.instance.bbox, img), mask_orig,
+            score=o.best.score(options.scorer), confidence=_sigmoid(a * logit(o.best, w) + b),
+            silhouette_iou=o.silhouette_iou, alternatives=alternatives, symmetry_order=o.model.symmetry.order,
         )
+
+
+def _facing(T: np.ndarray, sym) -> np.ndarray:
+    """Of the poses a symmetric model cannot tell apart, the one that faces the camera most."""
+    return T if not sym.is_symmetric else make_transform(canonical_equivalent(T[:3, :3], sym), T[:3, 3])
+
+
+def virtual_rotation(T_cam_from_canon: np.ndarray) -> np.ndarray:
+    """The rotation seen by a virtual camera looking straight at the object's origin (the paper's
+    (a, e, i) describe it): R_cam = R_ray @ R_virtual (workers/stages/fit.py)."""
+    t = T_cam_from_canon[:3, 3]
+    return rotation_between(np.array([0.0, 0.0, 1.0]), t / np.linalg.norm(t)).T @ T_cam_from_canon[:3, :3]
+
+
+def work_from_original(img: DecodedImage) -> np.ndarray:
+    """(3, 3) pixel map from the original upright image to the work image (pixel centres)."""
+    sx, sy = img.scale_x, img.scale_y  # x' = (x + 0.5) s - 0.5
+    return np.array([[sx, 0, 0.5 * sx - 0.5], [0, sy, 0.5 * sy - 0.5], [0, 0, 1.0]])
 
 
 def _to_original(bbox, img: DecodedImage) -> tuple[float, float, float, float]:

@@ -128,3 +128,24 @@ def test_several_objects_come_back_ordered_by_score(small_pipeline):
         assert scores == sorted(scores, reverse=True)
         counts.append(len(res.objects))
     assert max(counts) >= 2, counts  # more than one object is found and returned
+
+
+def test_fused_scorer_places_candidates_and_returns_alternatives(small_pipeline, names):
+    from app.schemas import Scorer
+
+    scene = render_scene(small_pipeline.catalog, names["car-kit/sedan"], 215, 12, -5, seed=4)
+    est = small_pipeline.estimate_detailed(scene.jpeg(), EstimateOptions(intrinsics=_k(scene), scorer=Scorer.fused))
+    obj = est.result.objects[0]
+    assert obj.category == "car" and 0.0 <= obj.confidence <= 1.0
+    scores = [c.score for c in obj.candidates]
+    assert scores == sorted(scores, reverse=True) and obj.candidates[0].cad_id == obj.cad_id
+    # the answer was placed and refined: its silhouette agrees with the detection
+    assert obj.silhouette_iou > 0.8
+    # alternatives: other placed models and/or the model from another view, each a full pose
+    assert obj.alternatives
+    for alt in obj.alternatives:
+        assert np.array(alt.pose).shape == (4, 4) and 0.0 <= alt.silhouette_iou <= 1.0 and 0.0 <= alt.score <= 1.0
+        R = np.array(alt.pose)[:3, :3]
+        assert np.allclose(R @ R.T, np.eye(3), atol=1e-4)
+    assert [a.score for a in obj.alternatives] == sorted((a.score for a in obj.alternatives), reverse=True)
+    assert obj.symmetry_order == 1  # a car has no rotational symmetry

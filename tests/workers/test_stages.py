@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from app.schemas import Scorer
+from app.schemas import PAPER_SCORERS, Scorer
 from cad_store.bins import view_angles, view_of
 from cad_store.cache import RenderCache
 from cad_store.catalog import Catalog
@@ -67,7 +67,8 @@ def test_retrieve_ranks_the_true_model_first(env, name, a, e, i):
     hyps = estimate_rotation(scene.mask, cache, [category], DEFAULT_CONFIG)
     q = make_query(scene.rgb, scene.mask, mask_bbox(scene.mask), cache.params.crop_size, cache.params.feature_kind)
     ranked = retrieve(q, hyps, cache, [category], DEFAULT_CONFIG)
-    for scorer in Scorer:
+    assert set(ranked) == set(PAPER_SCORERS)  # the fused scorer is the pipeline's (it renders)
+    for scorer in PAPER_SCORERS:
         assert ranked[scorer][0].cad_id == scene.cad_id
         assert ranked[scorer][0].inliers >= DEFAULT_CONFIG.min_inliers
     assert len(ranked[Scorer.sm_at]) == 3  # one entry per candidate of the category

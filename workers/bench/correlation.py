@@ -28,3 +28,43 @@ def correlation_table(rows) -> dict[str, dict]:
     for cls, rc, rp in rows:
         groups[cls].append(rank_difference(rc, rp))
     return {c: {"n": len(v), "mean_s_corr": float(np.mean(v))} for c, v in groups.items()}
+
+
+def correlate_estimators(set_dir, limit: int | None = None, scorer: str = "sm-at") -> str:
+    """Table 7 layout for two rotation estimators of this pipeline: the silhouette search alone
+    ("conventional") vs the search guided by the rotation network's prior ("proposed"). Both runs
+    are end to end on the same images; images where either misses the object are left out."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from workers.bench.run import evaluate
+    from workers.config import DEFAULT_CONFIG
+    from workers.pipeline import Pipeline
+
+    pipeline = Pipeline(config=replace(DEFAULT_CONFIG, pose_prior=False))
+    conventional = {r["file"]: r for r in evaluate(Path(set_dir), pipeline, limit)["records"]}
+    pipeline.config = replace(DEFAULT_CONFIG, pose_prior=True)
+    proposed = {r["file"]: r for r in evaluate(Path(set_dir), pipeline, limit)["records"]}
+    rows, bad, missing = [], 0, 0
+    for f, rc in conventional.items():
+        rp = proposed.get(f)
+        if rp is None or "rot_err" not in rc or "rot_err" not in rp:
+            missing += rc["gt"] is not None
+            continue
+        if rc["rank"][scorer] is None or rp["rank"][scorer] is None:
+            missing += 1
+            continue
+        cls = quality_class(rc["rot_err"], rp["rot_err"])
+        if cls is None:
+            bad += 1
+            continue
+        rows.append((cls, rc["rank"][scorer], rp["rank"][scorer]))
+    table = correlation_table(rows)
+    lines = [f"conventional: silhouette search; proposed: with the rotation network's prior; ranks under {scorer}",
+             "", "| pose quality (proposed vs conventional) | images | mean s_corr (Eq. 32) |", "|---|---|---|"]
+    for c in QUALITY_CLASSES:
+        if c in table:
+            lines.append(f"| {c} | {table[c]['n']} | {table[c]['mean_s_corr']:+.2f} |")
+    lines.append(f"\nexcluded: {bad} with both poses over {BAD_POSE_DEG:.0f} deg (\"Bad\"), "
+                 f"{missing} where a run missed the object or its category")
+    return "\n".join(lines)

@@ -15,9 +15,26 @@ import numpy as np
 
 from app.schemas import EstimateOptions, Intrinsics, Scorer
 from cad_store.frames import geodesic_deg
+from cad_store.symmetry import NO_SYMMETRY, add_s, symmetric_geodesic_deg
 from workers.bench.make import load_test_set
 from workers.overlay import write_overlay
 from workers.pipeline import Pipeline
+
+
+_POINTS: dict[str, np.ndarray] = {}
+
+
+def _points(pipeline, cad_id: str, n: int = 2000) -> np.ndarray:
+    """Up to n vertices of the model's mesh (canonical frame), for ADD-S."""
+    if cad_id not in _POINTS:
+        parts = pipeline.catalog.load_prepared(pipeline.catalog.get(cad_id)).parts
+        v = np.concatenate([np.asarray(p.vertices) for p in parts])
+        _POINTS[cad_id] = v[np.random.default_rng(0).permutation(len(v))[:n]]
+    return _POINTS[cad_id]
+
+
+def _diameter(pts: np.ndarray) -> float:
+    return float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
 
 
 def _rank(ranked, cad_id: str) -> int | None:
@@ -38,6 +55,7 @@ def evaluate(set_dir: Path, pipeline: Pipeline | None = None, limit: int | None 
     "bbox+category" (also the category hint) -- to tell detection errors from the later stages'.
     """
     pipeline = pipeline or Pipeline()
+    pipeline.rank_all_scorers = True  # Table 4 for every scorer
     records = []
     samples = load_test_set(set_dir)[:limit]
     overlay_dir = set_dir / "overlays"
@@ -63,11 +81,19 @@ def evaluate(set_dir: Path, pipeline: Pipeline | None = None, limit: int | None 
             T_gt = np.asarray(gt["T_cam_from_canon"], float)
             T_est = o.fit.T_cam_from_canon
             gt_mask = cv2.imread(str(sample["mask_path"]), 0) > 0
+            gt_model = pipeline.cache.models.get(gt["cad_id"])
+            sym = gt_model.symmetry if gt_model is not None else NO_SYMMETRY
+            pts = _points(pipeline, gt["cad_id"])
             rec.update(
                 category_ok=o.best.category == gt["category"],
                 cad_ok=o.best.cad_id == gt["cad_id"],
                 rank={s.value: _rank(o.rankings.get(s, []), gt["cad_id"]) for s in Scorer},
-                rot_err=geodesic_deg(T_est[:3, :3], T_gt[:3, :3]),
+                # the true model's symmetry decides which rotations are the same pose
+                rot_err=symmetric_geodesic_deg(T_est[:3, :3], T_gt[:3, :3], sym),
+                rot_err_plain=geodesic_deg(T_est[:3, :3], T_gt[:3, :3]),
+                # ADD-S of the true model's points moved by the estimated vs the true pose, / diameter
+                add_s=add_s(pts, T_est, T_gt) / _diameter(pts),
+                confidence=est.result.objects[0].confidence,
                 t_err=float(np.linalg.norm(T_est[:3, 3] - T_gt[:3, 3])),
                 t_rel=float(np.linalg.norm(T_est[:3, 3] - T_gt[:3, 3]) / np.linalg.norm(T_gt[:3, 3])),
                 mask_iou=pipeline.rendered_iou(o.model.cad_id, T_est, o.fit.K, gt_mask,
@@ -106,7 +132,8 @@ def tables(records: list[dict]) -> str:
         n = max(1, len(pos))
         lines.append(f"| {s.value.upper()} | " + " | ".join(str(c) for c in counts)
                      + f" | {_pct(cum[0] / n)} | {_pct(cum[2] / n)} | {_pct(cum[4] / n)} |")
-    lines += ["", "Rotation (Table 1 layout; error = geodesic distance, canonical frame)", "",
+    lines += ["", "Rotation (Table 1 layout; error = geodesic distance, canonical frame, up to the true model's "
+              "symmetry; a miss counts as 180)", "",
               "| category | n | Acc30 | MedErr (deg) |", "|---|---|---|---|"]
     by_cat = defaultdict(list)
     for r in pos:
@@ -124,11 +151,26 @@ def tables(records: list[dict]) -> str:
         iou = np.array([r["mask_iou"] for r in det])
         trel = np.array([r["t_rel"] for r in det])
         tabs = np.array([r["t_err"] for r in det])
+        adds = np.array([r["add_s"] for r in det])
+        plain = np.array([r["rot_err_plain"] for r in det])
         lines += ["", "Alignment (detected objects, client K)", "",
                   f"- projected-mask IoU vs ground-truth mask: median {np.median(iou):.3f}, "
-                  f"> 0.7 for {_pct(np.mean(iou > 0.7))}",
+                  f"> 0.7 for {_pct(np.mean(iou > 0.7))}, >= 0.85 for {_pct(np.mean(iou >= 0.85))}",
+                  f"- ADD-S < 10 % of the diameter: {_pct(np.mean(adds < 0.1))} (median ADD-S {np.median(adds):.3f} "
+                  f"diameters); of images with an object: {_pct(np.sum(adds < 0.1) / max(1, len(pos)))}",
+                  f"- rotation error ignoring symmetry: median {np.median(plain):.1f} deg "
+                  f"(with it: {np.median([r['rot_err'] for r in det]):.1f})",
                   f"- translation error: median {np.median(tabs):.3f} m, median {_pct(np.median(trel))} of the "
                   f"distance, p90 {_pct(np.quantile(trel, 0.9))}"]
+    if det:
+        conf = np.array([r["confidence"] for r in det])
+        ok = np.array([r["cad_ok"] for r in det])
+        lines += ["", "Calibration: the answer's `confidence` vs how often its model is right", "",
+                  "| confidence | objects | right model |", "|---|---|---|"]
+        for lo, hi in ((0.0, 0.25), (0.25, 0.5), (0.5, 0.75), (0.75, 1.01)):
+            sel = (conf >= lo) & (conf < hi)
+            if sel.any():
+                lines.append(f"| {lo:.2f}-{min(hi, 1.0):.2f} | {sel.sum()} | {_pct(ok[sel].mean())} |")
     lines += ["", "Latency per image (ms)", "", "| stage | p50 | p95 |", "|---|---|---|"]
     for stage in ["decode", "detect", "pose", "retrieve", "fit", "total"]:
         v = np.array([r["timings"].get(stage, 0.0) for r in records])

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from app.schemas import Candidate, DetectedObject, Rotation, Scorer
+from app.schemas import Candidate, DetectedObject, PoseAlternative, Rotation, Scorer
 from cad_store.frames import matrix_to_quaternion, opencv_to_opengl
 from workers.stages.retrieve import CandidateScore
 
@@ -61,6 +61,8 @@ def assemble_object(
     confidence: float,
     silhouette_iou: float | None,
     max_candidates: int = 10,
+    alternatives: list[PoseAlternative] = (),
+    symmetry_order: int = 1,
 ) -> DetectedObject:
     """bbox in original pixels; mask (H, W) bool at original resolution."""
     T = T_cam_from_canon @ T_canon_from_model
@@ -84,4 +86,6 @@ def assemble_object(
             for k, c in enumerate(ranked[:max_candidates])
         ],
         silhouette_iou=None if silhouette_iou is None else round(float(silhouette_iou), 4),
+        symmetry_order=symmetry_order,
+        alternatives=list(alternatives),
     )

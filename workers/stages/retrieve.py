@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from app.schemas import Scorer
+from app.schemas import PAPER_SCORERS, Scorer
 from cad_store import bins
 from cad_store.cache import RenderCache
 from cad_store.features import Features, extract, match
@@ -70,8 +70,15 @@ class CandidateScore:
     s_at: float
     rank_at: float
     affine: np.ndarray | None  # (2, 3) query crop -> rotated template crop
+    sil_iou: float = 0.0  # the model's best silhouette IoU in the rotation search
+    refined_iou: float | None = None  # silhouette IoU after fit + refine (fused scorer's top candidates)
+    ncc: float = 0.0  # ... gray-level correlation of its colour render with the photo
+    colour: float = 0.0  # ... chromaticity agreement in (0, 1]
+    fused: float = 0.0  # fused scorer: probability that this is the object's model
 
     def score(self, scorer: Scorer) -> float:
+        if scorer == Scorer.fused:
+            return self.fused
         return self.rank_at if scorer == Scorer.sm_at else float(self.inliers)
 
 
@@ -122,7 +129,8 @@ def retrieve(
 ) -> dict[Scorer, list[CandidateScore]]:
     """Every model of `categories`, scored at the chosen views and their neighbours.
 
-    Returns, for each scorer, one entry per model (its best view under that scorer), best first.
+    Returns, for each of the paper's scorers, one entry per model (its best view under that
+    scorer), best first.
     """
     size = cache.params.crop_size
     chosen = distinct_views([h for h in hypotheses if h.category in categories], config.hypotheses)
@@ -130,7 +138,7 @@ def retrieve(
     for h in chosen:  # view -> in-plane angle of the hypothesis it came from
         for v in bins.neighbours(h.view, config.neighbour_radius):
             views.setdefault(v, h.inplane)
-    ranked: dict[Scorer, list[CandidateScore]] = {s: [] for s in Scorer}
+    ranked: dict[Scorer, list[CandidateScore]] = {s: [] for s in PAPER_SCORERS}
     for category in categories:
         for model in cache.category_models(category):
             best: dict[Scorer, CandidateScore] = {}
@@ -138,12 +146,12 @@ def retrieve(
                 n, A = score_pair(query.features, model.features(v), inplane, size, config)
                 sat = s_at(rotation_error(A)) if A is not None else 0.0
                 cand = CandidateScore(model.cad_id, category, model.name, v, inplane, n, sat, sat * n, A)
-                for s in Scorer:
+                for s in PAPER_SCORERS:
                     if s not in best or cand.score(s) > best[s].score(s):
                         best[s] = cand
             for s, c in best.items():
                 ranked[s].append(c)
-    for s in Scorer:
+    for s in PAPER_SCORERS:
         ranked[s].sort(key=lambda c: (-c.score(s), -c.inliers))
     return ranked
 

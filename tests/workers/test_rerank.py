@@ -1,0 +1,43 @@
+"""The fused scorer's ranking procedure (weights by hand; the placing is a recorded function)."""
+import math
+
+import pytest
+
+from workers.stages.rerank import feature_vector, logit, rerank
+from workers.stages.retrieve import CandidateScore
+
+
+def _cand(cad_id, sil, inliers, s_at):
+    return CandidateScore(cad_id, "chair", cad_id, 0, 0.0, inliers, s_at, s_at * inliers, None, sil_iou=sil)
+
+
+W = (-5.0, 4.0, 1.0, 0.5, 0.0, 2.0, 0.0)  # b, refined, sil, log inliers, s_at, ncc, colour
+
+
+def test_logit_hand_value():
+    c = _cand("a", 0.8, 9, 0.5)
+    # unplaced: refined <- sil = 0.8: -5 + 4 * 0.8 + 0.8 + 0.5 * log(10) = -1 + 0.5 log 10
+    assert logit(c, W, placed=False) == pytest.approx(-1.0 + 0.5 * math.log(10))
+    from dataclasses import replace
+
+    p = replace(c, refined_iou=0.9, ncc=0.5)
+    assert logit(p, W) == pytest.approx(-5 + 3.6 + 0.8 + 0.5 * math.log(10) + 1.0)
+    assert list(feature_vector(p)) == pytest.approx([0.9, 0.8, math.log(10), 0.5, 0.5, 0.0])
+
+
+def test_rerank_places_the_top_candidates_and_lets_rendering_decide():
+    from dataclasses import replace
+
+    cands = [_cand("a", 0.80, 30, 0.9), _cand("b", 0.78, 20, 0.9), _cand("c", 0.40, 2, 0.5), _cand("d", 0.3, 0, 0.0)]
+    refined = {"a": 0.70, "b": 0.93, "c": 0.99, "d": 0.99}
+    calls = []
+
+    def place(c):
+        calls.append(c.cad_id)
+        return replace(c, refined_iou=refined[c.cad_id], ncc=0.2)
+
+    ranked = rerank(cands, place, W, top=2)
+    assert calls == ["a", "b"]  # the two best by the cheap score, nothing else rendered
+    assert [c.cad_id for c in ranked] == ["b", "a", "c", "d"]  # b's render wins; c, d stay below
+    assert ranked[0].fused > ranked[1].fused >= ranked[2].fused >= ranked[3].fused
+    assert ranked[2].refined_iou is None and 0 < ranked[0].fused < 1
