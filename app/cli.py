@@ -228,21 +228,30 @@ def cmd_bench(args) -> int:
         gpu_pose_bench()
     elif args.action == "run":
         from workers.bench.run import run_bench
+        from workers.config import parse_overrides
 
         ensure_ready()
         print(run_bench(Path(args.set), limit=args.limit, overlays=args.overlays, hints=args.hints,
-                        feature_kind=args.features, detector=args.detector, prior=not args.no_prior))
+                        feature_kind=args.features, detector=args.detector, prior=not args.no_prior,
+                        overrides=parse_overrides(args.config)))
     elif args.action == "fit-scorer":
         from workers.bench.fit_scorer import run_fit_scorer
 
         ensure_ready()
+        from workers.config import parse_overrides
+
         print(run_fit_scorer(Path(args.set), limit=args.limit, from_rows=args.rows, top=args.top,
-                             rerank_renders=args.rerank_renders))
+                             rerank_renders=args.rerank_renders, overrides=parse_overrides(args.config)))
     elif args.action == "correlate":
         from workers.bench.correlation import correlate_estimators
 
         ensure_ready()
         print(correlate_estimators(Path(args.set), limit=args.limit, scorer=args.scorer))
+    elif args.action == "render":
+        from workers.bench.render_bench import render_bench
+
+        ensure_ready()
+        print(render_bench(_settings()))
     elif args.action == "cache":
         from workers.bench.cache_bench import cache_bench
 
@@ -391,16 +400,20 @@ def build_parser() -> argparse.ArgumentParser:
                     help="use the render cache of this local feature (built if missing) instead of the default")
     br.add_argument("--detector", choices=["net", "maskrcnn", "classical"], help="instead of CADPOSE_DETECTOR")
     br.add_argument("--no-prior", action="store_true", help="full rotation search even with the rotation network")
+    br.add_argument("--config", nargs="*", default=[], metavar="FIELD=JSON",
+                    help="PipelineConfig overrides for ablations, e.g. refine=false rerank_top=2")
     bfs = bsub.add_parser("fit-scorer", help="fit the fused scorer's weights on a tuning set (render it with --seed 1)")
     bfs.add_argument("--set", default="out/bench/tune")
     bfs.add_argument("--limit", type=int)
     bfs.add_argument("--rows", action="store_true", help="refit from the rows a previous run saved next to the set")
     bfs.add_argument("--top", type=int, default=4, help="rerank_top the confidence is calibrated for")
     bfs.add_argument("--rerank-renders", type=int, default=1, help="the candidates' refinement budget to fit for")
+    bfs.add_argument("--config", nargs="*", default=[], metavar="FIELD=JSON", help="PipelineConfig overrides to fit for")
     bc = bsub.add_parser("correlate", help="Eq. 32 / Table 7: silhouette search vs network prior, rank difference per pose-quality class")
     bc.add_argument("--set", default="out/bench/default")
     bc.add_argument("--limit", type=int)
     bc.add_argument("--scorer", default="sm-at", choices=["sm-at", "sm-ni", "fused"])
+    bsub.add_parser("render", help="time depth-only (refine) and colour (cache, fused scorer) renders per model")
     bsub.add_parser("cache", help="time the cache build and (category, bin) lookups")
     bf = bsub.add_parser("features", help="compare local features for retrieval")
     bf.add_argument("--categories", default="chair,car")

@@ -118,16 +118,18 @@ def report(images: list[dict], top: int) -> str:
 
 
 def run_fit_scorer(set_dir: Path, limit: int | None = None, from_rows: bool = False,
-                   top: int = DEFAULT_CONFIG.rerank_top, rerank_renders: int = DEFAULT_CONFIG.rerank_renders) -> str:
+                   top: int = DEFAULT_CONFIG.rerank_top, rerank_renders: int = DEFAULT_CONFIG.rerank_renders,
+                   overrides: dict | None = None) -> str:
     """rerank_renders: the candidates' refinement budget the weights are fitted for (the
-    features depend on it); rows are kept per budget."""
-    rows = Path(set_dir) / ROWS_FILE.replace(".json", f"-r{rerank_renders}.json")
+    features depend on it, as on `overrides` of the retrieval settings); rows are kept per setting."""
+    tag = "".join(f"-{k}{v}" for k, v in sorted((overrides or {}).items()))
+    rows = Path(set_dir) / ROWS_FILE.replace(".json", f"-r{rerank_renders}{tag}.json")
     if from_rows:
         images = json.loads(rows.read_text())
     else:
         from workers.pipeline import Pipeline
 
-        config = replace(DEFAULT_CONFIG, rerank_top=99, rerank_renders=rerank_renders)
+        config = replace(DEFAULT_CONFIG, rerank_top=99, rerank_renders=rerank_renders, **(overrides or {}))
         images = collect(Path(set_dir), Pipeline(config=config), limit)
         rows.write_text(json.dumps(images))
-    return f"rerank_renders = {rerank_renders}\n" + report(images, top)
+    return f"rerank_renders = {rerank_renders}, config: {overrides or {}}\n" + report(images, top)

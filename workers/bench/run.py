@@ -179,7 +179,8 @@ def tables(records: list[dict]) -> str:
 
 
 def run_bench(set_dir: Path, limit: int | None = None, overlays: int = 8, hints: str = "none",
-              feature_kind: str | None = None, detector: str | None = None, prior: bool = True) -> str:
+              feature_kind: str | None = None, detector: str | None = None, prior: bool = True,
+              overrides: dict | None = None) -> str:
     """feature_kind: run with the render cache of another local feature (built first if missing);
     detector: net / maskrcnn / classical instead of CADPOSE_DETECTOR; prior=False: full rotation
     search even when the rotation network is there."""
@@ -200,8 +201,10 @@ def run_bench(set_dir: Path, limit: int | None = None, overlays: int = 8, hints:
         params = CacheParams(feature_kind=feature_kind)
         build_missing(Catalog.from_settings(s), s.cache_dir, params=params)
         cache = RenderCache(s.cache_dir, params)
-    pipeline = Pipeline(settings=s, cache=cache, config=replace(DEFAULT_CONFIG, pose_prior=prior))
+    config = replace(DEFAULT_CONFIG, pose_prior=prior, **(overrides or {}))
+    pipeline = Pipeline(settings=s, cache=cache, config=config)
     out = evaluate(Path(set_dir), pipeline=pipeline, limit=limit, overlays=overlays, hints=hints)
     head = (f"hints: {hints}, detector: {pipeline.detector.version}, rotation: {pipeline.model_versions()['pose']}"
-            + (f", features: {feature_kind}" if feature_kind else ""))
+            + (f", features: {feature_kind}" if feature_kind else "")
+            + (f", config: {overrides}" if overrides else ""))
     return head + "\n" + tables(out["records"]) + f"\n\nwall time: {out['seconds']:.0f} s"

@@ -161,17 +161,32 @@ def category_evidence(
 ) -> list[tuple[str, float]]:
     """Categories ranked by their best SM-AT score over every model at its own best silhouette
     views (no neighbours: a cheap check, about two feature matches per model)."""
+    best: dict[str, float] = {}
+    for c in own_view_candidates(query, hypotheses, cache, sorted({h.category for h in hypotheses}), config):
+        best[c.category] = max(best.get(c.category, 0.0), c.rank_at)
+    return sorted(best.items(), key=lambda kv: -kv[1])
+
+
+def own_view_candidates(
+    query: Query, hypotheses: list[RotationHypothesis], cache: RenderCache, categories: list[str],
+    config: PipelineConfig,
+) -> list[CandidateScore]:
+    """One candidate per model of `categories`, scored by SM-AT at its own best silhouette views
+    only (config.own_views, no neighbours)."""
     size = cache.params.crop_size
     per_model: dict[str, list[RotationHypothesis]] = {}
     for h in hypotheses:
-        lst = per_model.setdefault(h.cad_id, [])
-        if len(lst) < config.own_views:
-            lst.append(h)
-    best: dict[str, float] = {}
+        if h.category in categories and len(per_model.setdefault(h.cad_id, [])) < config.own_views:
+            per_model[h.cad_id].append(h)
+    out = []
     for cad_id, hs in per_model.items():
         model = cache.models[cad_id]
+        best = None
         for h in hs:
             n, A = score_pair(query.features, model.features(h.view), h.inplane, size, config)
-            score = s_at(rotation_error(A)) * n if A is not None else 0.0
-            best[model.category] = max(best.get(model.category, 0.0), score)
-    return sorted(best.items(), key=lambda kv: -kv[1])
+            sat = s_at(rotation_error(A)) if A is not None else 0.0
+            cand = CandidateScore(cad_id, model.category, model.name, h.view, h.inplane, n, sat, sat * n, A)
+            if best is None or cand.rank_at > best.rank_at:
+                best = cand
+        out.append(best)
+    return out
