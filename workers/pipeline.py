@@ -1,4 +1,4 @@
-"""photo bytes -> Result: decode -> detect -> pose -> retrieve -> fit -> assemble.
+"""photo bytes -> Result: decode -> detect -> pose -> retrieve -> rerank / place (fit, refine) -> assemble.
 
 `Pipeline.estimate` is the one entry the CLI, the worker process and the benchmark call. A
 Pipeline loads the catalog and the render cache once; keep one per process.
@@ -15,19 +15,17 @@ import numpy as np
 from app.errors import CadposeError, ErrorCode
 from app.schemas import EstimateOptions, ImageSize, Intrinsics, JobStage, PoseAlternative, Result, Rotation, Scorer
 from app.settings import Settings, get_settings
-from cad_store.bins import view_angles
 from cad_store.cache import ModelViews, RenderCache
 from cad_store.catalog import Catalog
-from cad_store.frames import make_transform, rot_z, rotation_between, rotation_to_angles, view_rotation
-from cad_store.symmetry import canonical_equivalent, symmetric_geodesic_deg
+from cad_store.frames import rotation_to_angles
 from cad_store.render import get_renderer
 from workers.config import DEFAULT_CONFIG, PipelineConfig
 from workers.stages.assemble import assemble_object, round_matrix
 from workers.stages.decode import DecodedImage, decode_image
 from workers.stages.detect import Detector, Instance, make_detector
-from workers.stages.fit import FitResult, fit_pose
-from workers.stages.refine import CropView, appearance_scores, crop_intrinsics, mask_iou, refine_pose
-from workers.stages.pose import RotationHypothesis, distinct_views, estimate_rotation
+from workers.stages.fit import FitResult
+from workers.stages.place import Placement, Placer, facing, other_view, to_original, virtual_rotation
+from workers.stages.pose import RotationHypothesis, estimate_rotation
 from workers.stages.rerank import logit, rerank, sigmoid as _sigmoid
 from workers.stages.retrieve import CandidateScore, category_evidence, make_query, retrieve
 
@@ -277,18 +275,17 @@ class Pipeline:
         if not rankings[Scorer.sm_at]:
             return None
 
-        crop = CropView.of(img.rgb, inst.mask, inst.bbox, cfg.refine_size, cfg.refine_margin)
-        bbox_orig = _to_original(inst.bbox, img)
-        placements: dict[str, tuple[CandidateScore, FitResult]] = {}
+        placer = Placer(self._renderer, self.cache, cfg, self.ensure_render_model, img, inst, K_known)
+        placements: dict[str, Placement] = {}
 
         def place(c: CandidateScore) -> CandidateScore:
-            """c fitted and coarsely refined at its feature view, or at its model's best
-            silhouette view when features gave nothing."""
+            """c placed at its feature view, or at its model's best silhouette view when features
+            gave nothing."""
             h = own_hyp.get(c.cad_id)
             if h is not None and c.inliers == 0:
                 c = replace(c, view=h.view, inplane=h.inplane)
             t0 = time.perf_counter()
-            placements[c.cad_id] = self._place(c, crop, bbox_orig, img, K_known)
+            placements[c.cad_id] = placer.place(c)
             timings["fit"] += _ms(t0)
             return placements[c.cad_id][0]
 
@@ -304,80 +301,26 @@ class Pipeline:
         model = self.cache.models[best.cad_id]
         chosen = placements.pop(best.cad_id)
         alternatives = list(placements.values())
+        w = cfg.fused_weights
         if cfg.second_view:  # the chosen model from its best other silhouette view (front/back flips)
-            other = self._other_view(chosen[0], [h for h in hyps if h.cad_id == best.cad_id], model.symmetry)
+            other = other_view(chosen[0], [h for h in hyps if h.cad_id == best.cad_id], model.symmetry)
             if other is not None:
                 t0 = time.perf_counter()
-                flipped = self._place(other, crop, bbox_orig, img, K_known)
+                flipped = placer.place(other)
                 timings["fit"] += _ms(t0)
-                w = cfg.fused_weights
                 if logit(flipped[0], w) > logit(chosen[0], w):
                     chosen, flipped = flipped, chosen
                 alternatives.append(flipped)
         t0 = time.perf_counter()
-        placed, fit = self._polish(*chosen, crop, img)
+        placed, fit = placer.polish(chosen)
         timings["fit"] += _ms(t0)
         best = replace(best, view=placed.view, inplane=placed.inplane, refined_iou=placed.refined_iou,
                        ncc=placed.ncc, colour=placed.colour)
-        fit = replace(fit, T_cam_from_canon=_facing(fit.T_cam_from_canon, model.symmetry))
-        alternatives = [(c, replace(f, T_cam_from_canon=_facing(f.T_cam_from_canon, self.cache.models[c.cad_id].symmetry)))
-                        for c, f in sorted(alternatives, key=lambda a: -logit(a[0], cfg.fused_weights))]
+        fit = replace(fit, T_cam_from_canon=facing(fit.T_cam_from_canon, model.symmetry))
+        alternatives = [(c, replace(f, T_cam_from_canon=facing(f.T_cam_from_canon, self.cache.models[c.cad_id].symmetry)))
+                        for c, f in sorted(alternatives, key=lambda a: -logit(a[0], w))]
         return ObjectEstimate(inst, hyps, ranked, rankings, best, model, virtual_rotation(fit.T_cam_from_canon),
                               fit, placed.refined_iou, alternatives[: cfg.max_alternatives])
-
-    @staticmethod
-    def _other_view(c: CandidateScore, own: list[RotationHypothesis], sym) -> CandidateScore | None:
-        """c at the best of its model's silhouette hypotheses that is a different pose: at least
-        two bins from c's view and not the same pose under the model's symmetry."""
-        R_c = rot_z(c.inplane) @ view_rotation(*view_angles(c.view), 0.0)
-        for h in own:
-            far = distinct_views([replace(h, view=c.view), h], 2)
-            if len(far) < 2:
-                continue
-            R_h = rot_z(h.inplane) @ view_rotation(h.azimuth, h.elevation, 0.0)
-            if symmetric_geodesic_deg(R_h, R_c, sym) > 30.0:
-                return replace(c, view=h.view, inplane=h.inplane)
-        return None
-
-    def _place(self, c: CandidateScore, crop: CropView, bbox_orig, img: DecodedImage,
-               K_known) -> tuple[CandidateScore, FitResult]:
-        """Fit (translation, focal) candidate c at its view to bbox_orig (original pixels), refine
-        it coarsely (config.rerank_renders) against the crop and compare its colour render with
-        the photo. Returns c with refined_iou / ncc / colour set, and the fit at the refined pose."""
-        cfg = self.config
-        model = self.cache.models[c.cad_id]
-        a, e = view_angles(c.view)
-        R_virtual = rot_z(c.inplane) @ view_rotation(a, e, 0.0)
-        fit = fit_pose(model.hull, R_virtual, bbox_orig, (img.original_width, img.original_height), K_known, cfg)
-        render, K_crop = self._crop_renderer(c.cad_id, fit.K, crop, img)
-        T = fit.T_cam_from_canon
-        if cfg.refine and cfg.rerank_renders > 1:
-            T = refine_pose(render, T, K_crop, crop.target, max_renders=cfg.rerank_renders,
-                            rot_step_deg=cfg.refine_rot_step_deg).T_cam_from_canon
-        rgb, depth = self._renderer.render(c.cad_id, T, K_crop, cfg.refine_size, cfg.refine_size)
-        iou = mask_iou(depth > 0, crop.target)  # the colour render's depth: no extra render
-        ncc, colour = appearance_scores(crop.rgb, rgb, crop.target, depth > 0)
-        return replace(c, refined_iou=iou, ncc=ncc, colour=colour), replace(fit, T_cam_from_canon=T)
-
-    def _polish(self, c: CandidateScore, fit: FitResult, crop: CropView, img: DecodedImage):
-        """The chosen placement refined further (config.refine_renders, finer first steps)."""
-        cfg = self.config
-        render, K_crop = self._crop_renderer(c.cad_id, fit.K, crop, img)
-        if not cfg.refine:
-            return c, fit
-        r = refine_pose(render, fit.T_cam_from_canon, K_crop, crop.target, max_renders=cfg.refine_renders,
-                        rot_step_deg=cfg.refine_rot_step_deg / 2)
-        return replace(c, refined_iou=r.iou), replace(fit, T_cam_from_canon=r.T_cam_from_canon)
-
-    def _crop_renderer(self, cad_id: str, K: np.ndarray, crop: CropView, img: DecodedImage):
-        """(render(T, K_crop) -> silhouette in the crop, K_crop) for original-image intrinsics K."""
-        self.ensure_render_model(cad_id)
-        S = self.config.refine_size
-
-        def render(T_, K_):
-            return self._renderer.render(cad_id, T_, K_, S, S, color=False)[1] > 0
-
-        return render, crop_intrinsics(K, crop.C @ work_from_original(img))
 
     def rendered_iou(self, cad_id: str, T_cam_from_canon: np.ndarray, K: np.ndarray, mask: np.ndarray,
                      image_size: tuple[int, int], max_side: int = 400) -> float:
@@ -411,34 +354,10 @@ class Pipeline:
         ]
         return assemble_object(
             o.best, o.ranked, options.scorer, o.fit.T_cam_from_canon, o.model.T_canon_from_model,
-            rotation_to_angles(o.R_virtual), _to_original(o.instance.bbox, img), mask_orig,
+            rotation_to_angles(o.R_virtual), to_original(o.instance.bbox, img), mask_orig,
             score=o.best.score(options.scorer), confidence=_sigmoid(a * logit(o.best, w) + b),
             silhouette_iou=o.silhouette_iou, alternatives=alternatives, symmetry_order=o.model.symmetry.order,
         )
-
-
-def _facing(T: np.ndarray, sym) -> np.ndarray:
-    """Of the poses a symmetric model cannot tell apart, the one that faces the camera most."""
-    return T if not sym.is_symmetric else make_transform(canonical_equivalent(T[:3, :3], sym), T[:3, 3])
-
-
-def virtual_rotation(T_cam_from_canon: np.ndarray) -> np.ndarray:
-    """The rotation seen by a virtual camera looking straight at the object's origin (the paper's
-    (a, e, i) describe it): R_cam = R_ray @ R_virtual (workers/stages/fit.py)."""
-    t = T_cam_from_canon[:3, 3]
-    return rotation_between(np.array([0.0, 0.0, 1.0]), t / np.linalg.norm(t)).T @ T_cam_from_canon[:3, :3]
-
-
-def work_from_original(img: DecodedImage) -> np.ndarray:
-    """(3, 3) pixel map from the original upright image to the work image (pixel centres)."""
-    sx, sy = img.scale_x, img.scale_y  # x' = (x + 0.5) s - 0.5
-    return np.array([[sx, 0, 0.5 * sx - 0.5], [0, sy, 0.5 * sy - 0.5], [0, 0, 1.0]])
-
-
-def _to_original(bbox, img: DecodedImage) -> tuple[float, float, float, float]:
-    x0, y0, x1, y1 = bbox
-    sx, sy = img.scale_x, img.scale_y
-    return ((x0 + 0.5) / sx - 0.5, (y0 + 0.5) / sy - 0.5, (x1 + 0.5) / sx - 0.5, (y1 + 0.5) / sy - 0.5)
 
 
 def _ms(t0: float) -> float:

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from app.schemas import PAPER_SCORERS, Scorer
-from cad_store.bins import view_angles, view_of
+from cad_store.bins import view_of
 from cad_store.cache import RenderCache
 from cad_store.catalog import Catalog
 from cad_store.frames import geodesic_deg, rot_z, view_rotation

@@ -1,0 +1,119 @@
+"""Place stage: a retrieved candidate put into the photo in full 6-DoF.
+
+For one detected object, `Placer` fits a candidate's translation and focal length from its view
+and the detected box (workers/stages/fit.py, Eq. 25), compares its colour render with the photo
+in the refine crop (the fused scorer's render features), and refines the chosen one by
+render-and-compare (workers/stages/refine.py). Poses of symmetric models are reported as the
+equivalent that faces the camera most (cad_store/symmetry.py).
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from cad_store.bins import view_angles
+from cad_store.cache import RenderCache
+from cad_store.frames import make_transform, rot_z, rotation_between, view_rotation
+from cad_store.render import Renderer
+from cad_store.symmetry import Symmetry, canonical_equivalent, symmetric_geodesic_deg
+from workers.config import PipelineConfig
+from workers.stages.decode import DecodedImage
+from workers.stages.detect import Instance
+from workers.stages.fit import FitResult, fit_pose
+from workers.stages.pose import RotationHypothesis, distinct_views
+from workers.stages.refine import CropView, appearance_scores, crop_intrinsics, mask_iou, refine_pose
+from workers.stages.retrieve import CandidateScore
+
+Placement = tuple[CandidateScore, FitResult]  # the candidate with its render features, and its pose
+
+
+class Placer:
+    """Places candidates of one object; built per object (the crop is shared by its candidates)."""
+
+    def __init__(self, renderer: Renderer, cache: RenderCache, config: PipelineConfig, ensure_model,
+                 img: DecodedImage, inst: Instance, K_known: np.ndarray | None):
+        self.renderer, self.cache, self.config = renderer, cache, config
+        self.ensure_model = ensure_model  # callable(cad_id): registers the mesh with the renderer
+        self.img, self.K_known = img, K_known
+        self.crop = CropView.of(img.rgb, inst.mask, inst.bbox, config.refine_size, config.refine_margin)
+        self.bbox_orig = to_original(inst.bbox, img)
+
+    def place(self, c: CandidateScore) -> Placement:
+        """Fit candidate c at its view to the box, refine it coarsely (config.rerank_renders; 1 =
+        not at all) and compare its colour render with the photo. Returns c with refined_iou /
+        ncc / colour set, and the fit at that pose."""
+        cfg, img = self.config, self.img
+        model = self.cache.models[c.cad_id]
+        a, e = view_angles(c.view)
+        R_virtual = rot_z(c.inplane) @ view_rotation(a, e, 0.0)
+        fit = fit_pose(model.hull, R_virtual, self.bbox_orig, (img.original_width, img.original_height),
+                       self.K_known, cfg)
+        render, K_crop = self._crop_renderer(c.cad_id, fit.K)
+        T = fit.T_cam_from_canon
+        if cfg.refine and cfg.rerank_renders > 1:
+            T = refine_pose(render, T, K_crop, self.crop.target, max_renders=cfg.rerank_renders,
+                            rot_step_deg=cfg.refine_rot_step_deg).T_cam_from_canon
+        rgb, depth = self.renderer.render(c.cad_id, T, K_crop, cfg.refine_size, cfg.refine_size)
+        iou = mask_iou(depth > 0, self.crop.target)  # the colour render's depth: no extra render
+        ncc, colour = appearance_scores(self.crop.rgb, rgb, self.crop.target, depth > 0)
+        return replace(c, refined_iou=iou, ncc=ncc, colour=colour), replace(fit, T_cam_from_canon=T)
+
+    def polish(self, placement: Placement) -> Placement:
+        """The chosen placement refined further (config.refine_renders, finer first steps)."""
+        c, fit = placement
+        cfg = self.config
+        if not cfg.refine:
+            return placement
+        render, K_crop = self._crop_renderer(c.cad_id, fit.K)
+        r = refine_pose(render, fit.T_cam_from_canon, K_crop, self.crop.target, max_renders=cfg.refine_renders,
+                        rot_step_deg=cfg.refine_rot_step_deg / 2)
+        return replace(c, refined_iou=r.iou), replace(fit, T_cam_from_canon=r.T_cam_from_canon)
+
+    def _crop_renderer(self, cad_id: str, K: np.ndarray):
+        """(render(T, K_crop) -> silhouette in the crop, K_crop) for original-image intrinsics K."""
+        self.ensure_model(cad_id)
+        S = self.config.refine_size
+
+        def render(T_, K_):
+            return self.renderer.render(cad_id, T_, K_, S, S, color=False)[1] > 0
+
+        return render, crop_intrinsics(K, self.crop.C @ work_from_original(self.img))
+
+
+def other_view(c: CandidateScore, own: list[RotationHypothesis], sym: Symmetry) -> CandidateScore | None:
+    """c at the best of its model's silhouette hypotheses that is a different pose: at least two
+    bins from c's view and not the same pose under the model's symmetry."""
+    R_c = rot_z(c.inplane) @ view_rotation(*view_angles(c.view), 0.0)
+    for h in own:
+        if len(distinct_views([replace(h, view=c.view), h], 2)) < 2:
+            continue
+        R_h = rot_z(h.inplane) @ view_rotation(h.azimuth, h.elevation, 0.0)
+        if symmetric_geodesic_deg(R_h, R_c, sym) > 30.0:
+            return replace(c, view=h.view, inplane=h.inplane)
+    return None
+
+
+def facing(T: np.ndarray, sym: Symmetry) -> np.ndarray:
+    """Of the poses a symmetric model cannot tell apart, the one that faces the camera most."""
+    return T if not sym.is_symmetric else make_transform(canonical_equivalent(T[:3, :3], sym), T[:3, 3])
+
+
+def virtual_rotation(T_cam_from_canon: np.ndarray) -> np.ndarray:
+    """The rotation seen by a virtual camera looking straight at the object's origin (the paper's
+    (a, e, i) describe it): R_cam = R_ray @ R_virtual (workers/stages/fit.py)."""
+    t = T_cam_from_canon[:3, 3]
+    return rotation_between(np.array([0.0, 0.0, 1.0]), t / np.linalg.norm(t)).T @ T_cam_from_canon[:3, :3]
+
+
+def work_from_original(img: DecodedImage) -> np.ndarray:
+    """(3, 3) pixel map from the original upright image to the work image (pixel centres)."""
+    sx, sy = img.scale_x, img.scale_y  # x' = (x + 0.5) s - 0.5
+    return np.array([[sx, 0, 0.5 * sx - 0.5], [0, sy, 0.5 * sy - 0.5], [0, 0, 1.0]])
+
+
+def to_original(bbox, img: DecodedImage) -> tuple[float, float, float, float]:
+    """A work-image box in original-image pixels."""
+    x0, y0, x1, y1 = bbox
+    sx, sy = img.scale_x, img.scale_y
+    return ((x0 + 0.5) / sx - 0.5, (y0 + 0.5) / sy - 0.5, (x1 + 0.5) / sx - 0.5, (y1 + 0.5) / sy - 0.5)
