@@ -247,6 +247,12 @@ def cmd_bench(args) -> int:
 
         ensure_ready()
         print(correlate_estimators(Path(args.set), limit=args.limit, scorer=args.scorer))
+    elif args.action == "compare-overlays":
+        from workers.bench.compare_overlays import compare_overlays
+        from workers.config import parse_overrides
+
+        ensure_ready()
+        print(compare_overlays(Path(args.set), parse_overrides(args.config), Path(args.out), n=args.n, start=args.start))
     elif args.action == "render":
         from workers.bench.render_bench import render_bench
 
@@ -413,6 +419,12 @@ def build_parser() -> argparse.ArgumentParser:
     bc.add_argument("--set", default="out/bench/default")
     bc.add_argument("--limit", type=int)
     bc.add_argument("--scorer", default="sm-at", choices=["sm-at", "sm-ni", "fused"])
+    bco = bsub.add_parser("compare-overlays", help="overlays with PipelineConfig overrides (left) vs the default (right)")
+    bco.add_argument("--set", default="out/bench/default")
+    bco.add_argument("--config", nargs="*", default=["refine=false"], metavar="FIELD=JSON")
+    bco.add_argument("--n", type=int, default=4)
+    bco.add_argument("--start", type=int, default=0)
+    bco.add_argument("--out", default="out/compare-overlays.jpg")
     bsub.add_parser("render", help="time depth-only (refine) and colour (cache, fused scorer) renders per model")
     bsub.add_parser("cache", help="time the cache build and (category, bin) lookups")
     bf = bsub.add_parser("features", help="compare local features for retrieval")
