@@ -26,7 +26,7 @@ from workers.stages.detect import Detector, Instance, make_detector
 from workers.stages.fit import FitResult
 from workers.stages.place import Placement, Placer, facing, other_view, to_original, virtual_rotation
 from workers.stages.pose import RotationHypothesis, estimate_rotation
-from workers.stages.rerank import logit, rerank, sigmoid as _sigmoid
+from workers.stages.rerank import logit, probability, rerank
 from workers.stages.retrieve import CandidateScore, category_evidence, make_query, retrieve
 
 MODEL_VERSIONS = {"pose": "silhouette-search-1"}
@@ -45,6 +45,7 @@ class ObjectEstimate:
     R_virtual: np.ndarray
     fit: FitResult
     silhouette_iou: float
+    confidence: float  # calibrated probability that the model is right
     alternatives: list = field(default_factory=list)  # (CandidateScore, FitResult) placed, best first
 
 
@@ -290,7 +291,8 @@ class Pipeline:
             return placements[c.cad_id][0]
 
         if options.scorer == Scorer.fused or self.rank_all_scorers:
-            rankings[Scorer.fused] = rerank(rankings[Scorer.sm_at], place, cfg.fused_weights, cfg.rerank_top)
+            rankings[Scorer.fused] = rerank(rankings[Scorer.sm_at], place, cfg.fused_weights, cfg.rerank_top,
+                                            cfg.confidence_calibration)
         ranked = rankings[options.scorer]
         best = ranked[0]
         if options.scorer != Scorer.fused and best.inliers == 0 and hyps[0].cad_id in own_hyp:
@@ -311,6 +313,7 @@ class Pipeline:
                 if logit(flipped[0], w) > logit(chosen[0], w):
                     chosen, flipped = flipped, chosen
                 alternatives.append(flipped)
+        confidence = probability(chosen[0], w, cfg.confidence_calibration)  # calibrated on unpolished placements
         t0 = time.perf_counter()
         placed, fit = placer.polish(chosen)
         timings["fit"] += _ms(t0)
@@ -320,7 +323,7 @@ class Pipeline:
         alternatives = [(c, replace(f, T_cam_from_canon=facing(f.T_cam_from_canon, self.cache.models[c.cad_id].symmetry)))
                         for c, f in sorted(alternatives, key=lambda a: -logit(a[0], w))]
         return ObjectEstimate(inst, hyps, ranked, rankings, best, model, virtual_rotation(fit.T_cam_from_canon),
-                              fit, placed.refined_iou, alternatives[: cfg.max_alternatives])
+                              fit, placed.refined_iou, confidence, alternatives[: cfg.max_alternatives])
 
     def rendered_iou(self, cad_id: str, T_cam_from_canon: np.ndarray, K: np.ndarray, mask: np.ndarray,
                      image_size: tuple[int, int], max_side: int = 400) -> float:
@@ -342,10 +345,9 @@ class Pipeline:
     def _assemble(self, img: DecodedImage, o: ObjectEstimate, options: EstimateOptions):
         mask_orig = cv2.resize(o.instance.mask.astype(np.uint8), (img.original_width, img.original_height),
                                interpolation=cv2.INTER_NEAREST) > 0
-        w = self.config.fused_weights
-        a, b = self.config.confidence_calibration
+        w, cal = self.config.fused_weights, self.config.confidence_calibration
         alternatives = [
-            PoseAlternative(cad_id=c.cad_id, name=c.name, score=round(_sigmoid(a * logit(c, w) + b), 4),
+            PoseAlternative(cad_id=c.cad_id, name=c.name, score=round(probability(c, w, cal), 4),
                             silhouette_iou=round(float(c.refined_iou), 4),
                             pose=round_matrix(f.T_cam_from_canon @ self.cache.models[c.cad_id].T_canon_from_model),
                             rotation=Rotation(**dict(zip(("azimuth", "elevation", "inplane"), (
@@ -355,7 +357,7 @@ class Pipeline:
         return assemble_object(
             o.best, o.ranked, options.scorer, o.fit.T_cam_from_canon, o.model.T_canon_from_model,
             rotation_to_angles(o.R_virtual), to_original(o.instance.bbox, img), mask_orig,
-            score=o.best.score(options.scorer), confidence=_sigmoid(a * logit(o.best, w) + b),
+            score=o.best.score(options.scorer), confidence=o.confidence,
             silhouette_iou=o.silhouette_iou, alternatives=alternatives, symmetry_order=o.model.symmetry.order,
         )
 

@@ -137,6 +137,7 @@ def test_fused_scorer_places_candidates_and_returns_alternatives(small_pipeline,
     est = small_pipeline.estimate_detailed(scene.jpeg(), EstimateOptions(intrinsics=_k(scene), scorer=Scorer.fused))
     obj = est.result.objects[0]
     assert obj.category == "car" and 0.0 <= obj.confidence <= 1.0
+    assert obj.score == pytest.approx(obj.confidence, abs=1e-3)  # the fused score is the calibrated confidence
     scores = [c.score for c in obj.candidates]
     assert scores == sorted(scores, reverse=True) and obj.candidates[0].cad_id == obj.cad_id
     # the answer was placed and refined: its silhouette agrees with the detection
