@@ -166,7 +166,7 @@ class Pipeline:
         if verified:
             stage(JobStage.retrieve)
         for inst, hyps in verified[: options.max_objects]:
-            est = self._complete_object(img, inst, hyps, options, K_known, timings)
+            est = self._complete_object(img, inst, hyps, options, K_known, timings, stage)
             if est is not None:
                 found.append(est)
                 if K_known is None:  # later objects share the first object's focal length
@@ -252,8 +252,9 @@ class Pipeline:
         likely = [c for c in known if probs[c] >= cfg.detector_category_min][: cfg.max_categories] or known[:1]
         return likely + [c for c in available if c not in vocab]
 
-    def _complete_object(self, img, inst: Instance, hyps, options, K_known, timings) -> ObjectEstimate | None:
-        """Retrieve and fit one verified object (hyps: its rotation hypotheses, best first)."""
+    def _complete_object(self, img, inst: Instance, hyps, options, K_known, timings, stage) -> ObjectEstimate | None:
+        """Retrieve and fit one verified object (hyps: its rotation hypotheses, best first); stage:
+        the job-stage callback (told `fit` when the chosen candidate is refined)."""
         cfg = self.config
         best_per_cat: dict[str, float] = {}
         for h in hyps:
@@ -314,6 +315,7 @@ class Pipeline:
                     chosen, flipped = flipped, chosen
                 alternatives.append(flipped)
         confidence = probability(chosen[0], w, cfg.confidence_calibration)  # calibrated on unpolished placements
+        stage(JobStage.fit)
         t0 = time.perf_counter()
         placed, fit = placer.polish(chosen)
         timings["fit"] += _ms(t0)

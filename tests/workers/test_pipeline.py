@@ -150,3 +150,12 @@ def test_fused_scorer_places_candidates_and_returns_alternatives(small_pipeline,
         assert np.allclose(R @ R.T, np.eye(3), atol=1e-4)
     assert [a.score for a in obj.alternatives] == sorted((a.score for a in obj.alternatives), reverse=True)
     assert obj.symmetry_order == 1  # a car has no rotational symmetry
+
+
+def test_stages_are_reported_in_order(small_pipeline, names):
+    from app.schemas import JobStage
+
+    scene = render_scene(small_pipeline.catalog, names["car-kit/van"], 210, 30, 3, seed=3)
+    seen = []
+    small_pipeline.estimate_detailed(scene.jpeg(), EstimateOptions(intrinsics=_k(scene)), on_stage=seen.append)
+    assert seen == [JobStage.detect, JobStage.pose, JobStage.retrieve, JobStage.fit]
