@@ -113,6 +113,11 @@ def test_appearance_scores_hand_values():
     # a green render of a red object: colour far below 1
     green = photo[..., [1, 0, 2]].copy()
     assert appearance_scores(photo, green, m, m)[1] < 0.2
+    # the same mean colour laid out the other way round: the layout term tells them apart
+    a = np.zeros((20, 20, 3), np.uint8)
+    a[5:15, 5:10], a[5:15, 10:15] = (200, 40, 40), (40, 200, 40)
+    b = a[:, ::-1].copy()
+    assert appearance_scores(a, b, m, m)[1] < 0.5 < appearance_scores(a, a, m, m)[1]
     # masks that hardly meet: no evidence
     assert appearance_scores(photo, photo, m, np.zeros_like(m)) == (0.0, 0.0)
 

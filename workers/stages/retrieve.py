@@ -73,7 +73,7 @@ class CandidateScore:
     sil_iou: float = 0.0  # the model's best silhouette IoU in the rotation search
     refined_iou: float | None = None  # silhouette IoU after fit + refine (fused scorer's top candidates)
     ncc: float = 0.0  # ... gray-level correlation of its colour render with the photo
-    colour: float = 0.0  # ... chromaticity agreement in (0, 1]
+    colour: float = 0.0  # ... per-pixel chromaticity agreement in (0, 1]
     fused: float = 0.0  # fused scorer: probability that this is the object's model
 
     def score(self, scorer: Scorer) -> float:
