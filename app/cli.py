@@ -7,6 +7,9 @@ import sys
 from pathlib import Path
 
 from app.errors import CadposeError
+from app.schemas import Scorer
+
+SCORERS = [s.value for s in Scorer]
 
 
 def _settings():
@@ -176,7 +179,7 @@ def _parse_intrinsics(text: str | None):
 
 
 def cmd_estimate(args) -> int:
-    from app.schemas import EstimateOptions, Scorer
+    from app.schemas import EstimateOptions
     from workers.overlay import write_overlay
     from workers.pipeline import Pipeline
 
@@ -343,7 +346,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--category")
     e.add_argument("--bbox", help="x0,y0,x1,y1 if the object is already detected")
     e.add_argument("--max-objects", type=int, default=1)
-    e.add_argument("--scorer", default=None, choices=["sm-at", "sm-ni", "fused"],
+    e.add_argument("--scorer", default=None, choices=SCORERS,
                    help="retrieval ranking (default: the service's, EstimateOptions.scorer)")
     e.add_argument("--overlay", help="write the photo with the model drawn over it (PNG)")
     e.add_argument("--quiet", action="store_true")
@@ -418,7 +421,7 @@ def build_parser() -> argparse.ArgumentParser:
     bc = bsub.add_parser("correlate", help="Eq. 32 / Table 7: silhouette search vs network prior, rank difference per pose-quality class")
     bc.add_argument("--set", default="out/bench/default")
     bc.add_argument("--limit", type=int)
-    bc.add_argument("--scorer", default="sm-at", choices=["sm-at", "sm-ni", "fused"])
+    bc.add_argument("--scorer", default="sm-at", choices=SCORERS)
     bco = bsub.add_parser("compare-overlays", help="overlays with PipelineConfig overrides (left) vs the default (right)")
     bco.add_argument("--set", default="out/bench/default")
     bco.add_argument("--config", nargs="*", default=["refine=false"], metavar="FIELD=JSON")

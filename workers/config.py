@@ -41,7 +41,6 @@ class PipelineConfig:
     fused_weights: tuple[float, ...] = (-13.167, 2.435, 2.963, -0.224, 2.063, 0.6, 9.125)
     confidence_calibration: tuple[float, float] = (0.8, 1.373)  # confidence = sigmoid(a * logit + c) (Platt)
     rerank_top: int = 4  # candidates placed and compared by rendering (measured 1-5 and all)
-    second_view: bool = False  # also place the chosen model at its best other view, keep the better (on: Acc30 48.6 -> 45.1 %)
     max_alternatives: int = 3  # pose hypotheses returned besides the answer
     # fit
     f_grid: tuple[float, float, float] = (50.0, 1480.0, 20.0)  # paper: f in {50, 70, ..., 1480} (crop px)

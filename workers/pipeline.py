@@ -22,9 +22,9 @@ from cad_store.render import get_renderer
 from workers.config import DEFAULT_CONFIG, PipelineConfig
 from workers.stages.assemble import assemble_object, round_matrix
 from workers.stages.decode import DecodedImage, decode_image
-from workers.stages.detect import Detector, Instance, make_detector
+from workers.stages.detect import Detector, Instance, make_detector, mask_iou
 from workers.stages.fit import FitResult
-from workers.stages.place import Placement, Placer, facing, other_view, to_original, virtual_rotation
+from workers.stages.place import Placement, Placer, facing, to_original, virtual_rotation
 from workers.stages.pose import RotationHypothesis, estimate_rotation
 from workers.stages.rerank import logit, probability, rerank
 from workers.stages.retrieve import CandidateScore, category_evidence, make_query, retrieve
@@ -305,15 +305,6 @@ class Pipeline:
         chosen = placements.pop(best.cad_id)
         alternatives = list(placements.values())
         w = cfg.fused_weights
-        if cfg.second_view:  # the chosen model from its best other silhouette view (front/back flips)
-            other = other_view(chosen[0], [h for h in hyps if h.cad_id == best.cad_id], model.symmetry)
-            if other is not None:
-                t0 = time.perf_counter()
-                flipped = placer.place(other)
-                timings["fit"] += _ms(t0)
-                if logit(flipped[0], w) > logit(chosen[0], w):
-                    chosen, flipped = flipped, chosen
-                alternatives.append(flipped)
         confidence = probability(chosen[0], w, cfg.confidence_calibration)  # calibrated on unpolished placements
         stage(JobStage.fit)
         t0 = time.perf_counter()
@@ -340,9 +331,7 @@ class Pipeline:
         Ks[0, 2], Ks[1, 2] = (K[0, 2] + 0.5) * rw / W - 0.5, (K[1, 2] + 0.5) * rh / H - 0.5
         _, depth = self._renderer.render(cad_id, T_cam_from_canon, Ks, rw, rh, color=False)
         m = cv2.resize(mask.astype(np.uint8), (rw, rh), interpolation=cv2.INTER_NEAREST) > 0
-        r = depth > 0
-        union = np.logical_or(m, r).sum()
-        return float(np.logical_and(m, r).sum() / union) if union else 0.0
+        return mask_iou(m, depth > 0)
 
     def _assemble(self, img: DecodedImage, o: ObjectEstimate, options: EstimateOptions):
         mask_orig = cv2.resize(o.instance.mask.astype(np.uint8), (img.original_width, img.original_height),

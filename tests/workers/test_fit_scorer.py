@@ -15,18 +15,19 @@ def test_fit_logistic_recovers_known_weights():
     np.testing.assert_allclose(w, w_true, atol=0.15)
 
 
-def _cand(cad_id, cheap, placed):
-    return {"cad_id": cad_id, "rank_at": 0.0, "cheap": cheap, "placed": placed}
+def _cand(cad_id, sil_iou, refined_iou):
+    return {"cad_id": cad_id, "inliers": 0, "s_at": 0.0, "rank_at": 0.0, "sil_iou": sil_iou,
+            "refined_iou": refined_iou, "ncc": 0.0, "colour": 0.0}
 
 
 def test_choose_places_only_the_top_by_the_cheap_logit():
-    w = np.array([0.0, 1.0, 0.0])  # the first feature decides
-    im = {"truth": "b", "candidates": [_cand("a", [0.9, 0], [0.5, 0]), _cand("b", [0.8, 0], [0.95, 0]),
-                                       _cand("c", [0.1, 0], [0.99, 0])]}
-    assert choose(im, w, top=1)[0]["cad_id"] == "a"  # only a placed
+    # the refined IoU decides; before placing, the silhouette IoU stands in for it
+    w = np.array([0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    im = {"truth": "b", "candidates": [_cand("a", 0.9, 0.5), _cand("b", 0.8, 0.95), _cand("c", 0.1, 0.99)]}
+    assert choose(im, w, top=1)[0].cad_id == "a"  # only a placed
     c, z = choose(im, w, top=2)
-    assert c["cad_id"] == "b" and z == pytest.approx(0.95)  # c would win but is never placed
-    assert choose(im, w, top=3)[0]["cad_id"] == "c"
+    assert c.cad_id == "b" and z == pytest.approx(0.95)  # c would win but is never placed
+    assert choose(im, w, top=3)[0].cad_id == "c"
     assert top1([im], w, 2) == 1.0 and top1([im], w, 3) == 0.0
 
 

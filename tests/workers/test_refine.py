@@ -8,7 +8,8 @@ from cad_store.frames import geodesic_deg, make_transform, view_rotation
 from cad_store.render import get_renderer
 from cad_store.views import mask_bbox
 from tests.scenes import render_scene
-from workers.stages.refine import crop_frame, crop_intrinsics, mask_iou, moment_step, perturb, refine_pose, rodrigues
+from workers.stages.detect import mask_iou
+from workers.stages.refine import crop_frame, crop_intrinsics, moment_step, perturb, refine_pose
 
 
 def _project(K, T, p=(0.0, 0.0, 0.0)):
@@ -16,11 +17,18 @@ def _project(K, T, p=(0.0, 0.0, 0.0)):
     return x[:2] / x[2]
 
 
-def test_rodrigues_hand_values():
-    # 90 deg about z takes x to y; 180 deg about x flips y and z
-    np.testing.assert_allclose(rodrigues(np.array([0, 0, np.pi / 2])) @ [1, 0, 0], [0, 1, 0], atol=1e-12)
-    np.testing.assert_allclose(rodrigues(np.array([np.pi, 0, 0])), np.diag([1.0, -1, -1]), atol=1e-12)
-    np.testing.assert_allclose(rodrigues(np.zeros(3)), np.eye(3))
+def test_perturb_rotation_hand_values():
+    # rotations about the camera axes (cv2.Rodrigues): 90 deg about z takes x to y; 180 deg about
+    # x flips y and z; no rotation leaves R alone
+    T = make_transform(np.eye(3), [0.0, 0.0, 2.0])
+    K = np.eye(3)
+
+    def R_of(p):
+        return perturb(T, K, np.array(p, float))[:3, :3]
+
+    np.testing.assert_allclose(R_of([0, 0, 90, 0, 0, 0]) @ [1, 0, 0], [0, 1, 0], atol=1e-12)
+    np.testing.assert_allclose(R_of([180, 0, 0, 0, 0, 0]), np.diag([1.0, -1, -1]), atol=1e-12)
+    np.testing.assert_allclose(R_of([0, 0, 0, 0, 0, 0]), np.eye(3))
 
 
 def test_crop_frame_maps_the_box_centre_to_the_crop_centre():
@@ -96,7 +104,10 @@ def test_refine_recovers_a_perturbed_pose_on_a_real_render(env, name, a, e, i):
 
 
 def test_appearance_scores_hand_values():
-    from workers.stages.refine import appearance_scores
+    from workers.stages.refine import Appearance, appearance_scores
+
+    def scores(photo, render, t, r):
+        return appearance_scores(Appearance.of(photo), Appearance.of(render), t, r)
 
     m = np.zeros((20, 20), bool)
     m[5:15, 5:15] = True
@@ -105,21 +116,21 @@ def test_appearance_scores_hand_values():
     photo[5:15, 10:15] = (100, 25, 25)
     # the same pattern at another exposure: ncc 1, same chroma -> colour 1
     brighter = np.clip(photo.astype(int) * 1.2, 0, 255).astype(np.uint8)
-    ncc, colour = appearance_scores(photo, brighter, m, m)
+    ncc, colour = scores(photo, brighter, m, m)
     assert ncc == pytest.approx(1.0, abs=1e-6) and colour > 0.9
     # the pattern mirrored: ncc -1
-    ncc, _ = appearance_scores(photo, photo[:, ::-1].copy(), m, m)
+    ncc, _ = scores(photo, photo[:, ::-1].copy(), m, m)
     assert ncc == pytest.approx(-1.0, abs=1e-6)
     # a green render of a red object: colour far below 1
     green = photo[..., [1, 0, 2]].copy()
-    assert appearance_scores(photo, green, m, m)[1] < 0.2
+    assert scores(photo, green, m, m)[1] < 0.2
     # the same mean colour laid out the other way round: the layout term tells them apart
     a = np.zeros((20, 20, 3), np.uint8)
     a[5:15, 5:10], a[5:15, 10:15] = (200, 40, 40), (40, 200, 40)
     b = a[:, ::-1].copy()
-    assert appearance_scores(a, b, m, m)[1] < 0.5 < appearance_scores(a, a, m, m)[1]
+    assert scores(a, b, m, m)[1] < 0.5 < scores(a, a, m, m)[1]
     # masks that hardly meet: no evidence
-    assert appearance_scores(photo, photo, m, np.zeros_like(m)) == (0.0, 0.0)
+    assert scores(photo, photo, m, np.zeros_like(m)) == (0.0, 0.0)
 
 
 def test_crop_view_samples_the_photo_where_the_crop_frame_says():

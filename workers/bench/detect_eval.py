@@ -17,12 +17,7 @@ import cv2
 import numpy as np
 
 from workers.bench.make import load_test_set
-from workers.stages.detect import box_iou  # noqa: F401  (re-exported: tests and detect_fit use it from here)
-
-
-def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
-    union = np.count_nonzero(a | b)
-    return float(np.count_nonzero(a & b) / union) if union else 0.0
+from workers.stages.detect import box_iou, mask_iou  # noqa: F401  (re-exported: tests and detect_fit use them from here)
 
 
 def enlarge(box, frac: float = 0.05):

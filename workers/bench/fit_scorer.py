@@ -13,7 +13,6 @@ cost / accuracy trade-off is measured, not guessed. The rows are saved next to t
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -22,7 +21,8 @@ import numpy as np
 from app.schemas import EstimateOptions, Intrinsics, Scorer
 from workers.bench.make import load_test_set
 from workers.config import DEFAULT_CONFIG
-from workers.stages.rerank import FEATURES, feature_vector
+from workers.stages.rerank import FEATURES, feature_vector, logit, probability, rerank
+from workers.stages.retrieve import CandidateScore
 
 ROWS_FILE = "fit-scorer-rows.json"
 
@@ -43,9 +43,21 @@ def collect(set_dir: Path, pipeline, limit: int | None = None) -> list[dict]:
         if not est.objects:
             continue
         images.append({"truth": gt["cad_id"], "candidates": [
-            {"cad_id": c.cad_id, "rank_at": c.rank_at, "placed": feature_vector(c).tolist(),
-             "cheap": feature_vector(c, placed=False).tolist()} for c in est.objects[0].rankings[Scorer.fused]]})
+            {k: getattr(c, k) for k in ROW_FIELDS} for c in est.objects[0].rankings[Scorer.fused]]})
     return images
+
+
+# what a row keeps of a candidate: the inputs of rerank.feature_vector, unplaced and placed
+ROW_FIELDS = ("cad_id", "inliers", "s_at", "rank_at", "sil_iou", "refined_iou", "ncc", "colour")
+_PLACED = ("refined_iou", "ncc", "colour")
+
+
+def _candidates(im: dict) -> tuple[list[CandidateScore], dict]:
+    """A row's candidates as the worker holds them before placing, and what placing gives each."""
+    unplaced = [CandidateScore(c["cad_id"], "", c["cad_id"], 0, 0.0, c["inliers"], c["s_at"], c["rank_at"], None,
+                               sil_iou=c["sil_iou"]) for c in im["candidates"]]
+    placed = {c["cad_id"]: {k: c[k] for k in _PLACED} for c in im["candidates"]}
+    return unplaced, placed
 
 
 def fit_logistic(X: np.ndarray, y: np.ndarray, l2: float = 1e-2, iters: int = 50) -> np.ndarray:
@@ -64,27 +76,29 @@ def fit_logistic(X: np.ndarray, y: np.ndarray, l2: float = 1e-2, iters: int = 50
     return w
 
 
-def choose(im: dict, w: np.ndarray, top: int) -> tuple[dict, float]:
-    """The worker's procedure: the `top` best by the cheap logit placed, the best placed one by
-    the full logit -> (candidate, its logit)."""
-    order = sorted(im["candidates"], key=lambda c: -(w[0] + np.dot(w[1:], c["cheap"])))[:top]
-    logits = [w[0] + np.dot(w[1:], c["placed"]) for c in order]
-    k = int(np.argmax(logits))
-    return order[k], float(logits[k])
+def choose(im: dict, w, top: int) -> tuple[CandidateScore, float]:
+    """The worker's procedure (rerank: the `top` best by the cheap logit placed, the best placed
+    one by the full logit) on a row -> (chosen candidate, its logit)."""
+    unplaced, placed = _candidates(im)
+    best = rerank(unplaced, lambda c: replace(c, **placed[c.cad_id]), w, top)[0]
+    return best, logit(best, w)
 
 
 def top1(images: list[dict], w, top: int) -> float:
-    return float(np.mean([choose(im, np.asarray(w, float), top)[0]["cad_id"] == im["truth"] for im in images]))
+    return float(np.mean([choose(im, np.asarray(w, float), top)[0].cad_id == im["truth"] for im in images]))
 
 
 def fit(images: list[dict], top: int) -> tuple[np.ndarray, np.ndarray]:
     """-> (fused weights (b, w...), confidence calibration (a, c): p = sigmoid(a * logit + c))."""
-    X = np.array([[1.0, *c["placed"]] for im in images for c in im["candidates"]])
-    y = np.array([c["cad_id"] == im["truth"] for im in images for c in im["candidates"]], float)
-    w = fit_logistic(X, y)
+    X, y = [], []
+    for im in images:
+        unplaced, placed = _candidates(im)
+        X += [[1.0, *feature_vector(replace(c, **placed[c.cad_id]))] for c in unplaced]
+        y += [c.cad_id == im["truth"] for c in unplaced]
+    w = fit_logistic(np.array(X), np.array(y, float))
     chosen = [choose(im, w, top) for im in images]
     Z = np.array([[1.0, z] for _, z in chosen])
-    ok = np.array([c["cad_id"] == im["truth"] for (c, _), im in zip(chosen, images)], float)
+    ok = np.array([c.cad_id == im["truth"] for (c, _), im in zip(chosen, images)], float)
     c, a = fit_logistic(Z, ok)
     return w, np.array([a, c])
 
@@ -108,8 +122,8 @@ def report(images: list[dict], top: int) -> str:
     # calibration of the answer's confidence at the chosen rerank_top
     lines += ["", f"| confidence (rerank_top = {top}) | images | right |", "|---|---|---|"]
     chosen = [choose(im, w, top) for im in images]
-    p = np.array([1 / (1 + math.exp(-(cal[0] * z + cal[1]))) for _, z in chosen])
-    ok = np.array([c["cad_id"] == im["truth"] for (c, _), im in zip(chosen, images)])
+    p = np.array([probability(c, w, cal) for c, _ in chosen])
+    ok = np.array([c.cad_id == im["truth"] for (c, _), im in zip(chosen, images)])
     for lo, hi in ((0, 0.25), (0.25, 0.5), (0.5, 0.75), (0.75, 1.01)):
         sel = (p >= lo) & (p < hi)
         if sel.any():

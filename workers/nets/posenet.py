@@ -26,12 +26,14 @@ Variants (the rows of the paper's Table 9); X is the backbone map (C, h, w), V t
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 import torchvision  # before any EGL context: importing it (triton) after one segfaults
+
+from workers.nets.weights import JsonConfig
 
 BIN_DEG = 15.0
 N_BINS = {"azimuth": 24, "elevation": 12, "inplane": 24}
@@ -52,7 +54,7 @@ _MODULES = {
 
 
 @dataclass(frozen=True)
-class PoseNetConfig:
+class PoseNetConfig(JsonConfig):
     backbone: str = "resnet50"  # one of BACKBONES (torchvision, built with weights=None)
     variant: str = "proposed"  # one of VARIANTS
     input_size: int = 128  # crops are resized to input_size x input_size before the network
@@ -82,14 +84,6 @@ class PoseNetConfig:
     def uses_cgf(self) -> bool:
         return _MODULES[self.variant][2]
 
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "PoseNetConfig":
-        d = dict(d)
-        d["categories"] = tuple(d.get("categories", ()))
-        return cls(**{k: v for k, v in d.items() if k in cls.__dataclass_fields__})
 
 
 # ----------------------------------------------------------------------------------------------

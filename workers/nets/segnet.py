@@ -16,30 +16,24 @@ torchvision-format backbone state dict can be loaded from a file (``load_backbon
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 import torchvision  # before any EGL context: importing it (triton) after one segfaults
 
+from workers.nets.weights import JsonConfig
+
 
 @dataclass(frozen=True)
-class SegNetConfig:
+class SegNetConfig(JsonConfig):
     categories: tuple[str, ...] = ()  # class k + 1 of the semantic head is categories[k]
     backbone: str = "mobilenet_v3_large"  # or mobilenet_v3_small
     width: int = 64  # decoder channels
     input_long_side: int = 384  # inference resizes the photo's long side to this (training scenes: 256 x 192)
     version: str = "segnet-1"
 
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "SegNetConfig":
-        d = dict(d)
-        d["categories"] = tuple(d.get("categories", ()))
-        return cls(**{k: v for k, v in d.items() if k in cls.__dataclass_fields__})
 
 
 # torchvision feature indices whose outputs are at stride 4, 8, 16, 32

@@ -6,11 +6,27 @@ which refuses arbitrary objects: an untrusted file is never unpickled.
 from __future__ import annotations
 
 import json
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
 
 SHIPPED_DIR = Path(__file__).resolve().parents[1] / "weights"  # the checkpoints shipped in the repo
+
+
+class JsonConfig:
+    """Mixin for a network's dataclass config, stored as checkpoint metadata: to_dict / from_dict
+    (keys the class does not know are ignored, so older checkpoints still load; categories,
+    a JSON list, comes back as a tuple)."""
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict):
+        d = dict(d)
+        d["categories"] = tuple(d.get("categories", ()))
+        return cls(**{k: v for k, v in d.items() if k in cls.__dataclass_fields__})
 
 
 def save_checkpoint(path: str | Path, state_dict: dict, meta: dict) -> Path:

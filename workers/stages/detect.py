@@ -59,6 +59,12 @@ def clip_hint(hint_bbox, W: int, H: int) -> tuple[float, float, float, float]:
     return x0, y0, x1, y1
 
 
+def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """IoU of two boolean masks of one shape (0 when both are empty)."""
+    union = np.count_nonzero(a | b)
+    return float(np.count_nonzero(a & b) / union) if union else 0.0
+
+
 def box_iou(a, b) -> float:
     """IoU of two [x0, y0, x1, y1] boxes (pixel-edge coordinates)."""
     iw, ih = max(0.0, min(a[2], b[2]) - max(a[0], b[0])), max(0.0, min(a[3], b[3]) - max(a[1], b[1]))

@@ -16,13 +16,12 @@ from cad_store.bins import view_angles
 from cad_store.cache import RenderCache
 from cad_store.frames import make_transform, rot_z, rotation_between, view_rotation
 from cad_store.render import Renderer
-from cad_store.symmetry import Symmetry, canonical_equivalent, symmetric_geodesic_deg
+from cad_store.symmetry import Symmetry, canonical_equivalent
 from workers.config import PipelineConfig
 from workers.stages.decode import DecodedImage
-from workers.stages.detect import Instance
 from workers.stages.fit import FitResult, fit_pose
-from workers.stages.pose import RotationHypothesis, distinct_views
-from workers.stages.refine import CropView, appearance_scores, crop_intrinsics, mask_iou, refine_pose
+from workers.stages.detect import Instance, mask_iou
+from workers.stages.refine import Appearance, CropView, appearance_scores, crop_intrinsics, refine_pose
 from workers.stages.retrieve import CandidateScore
 
 Placement = tuple[CandidateScore, FitResult]  # the candidate with its render features, and its pose
@@ -56,7 +55,7 @@ class Placer:
                             rot_step_deg=cfg.refine_rot_step_deg).T_cam_from_canon
         rgb, depth = self.renderer.render(c.cad_id, T, K_crop, cfg.refine_size, cfg.refine_size)
         iou = mask_iou(depth > 0, self.crop.target)  # the colour render's depth: no extra render
-        ncc, colour = appearance_scores(self.crop.rgb, rgb, self.crop.target, depth > 0)
+        ncc, colour = appearance_scores(self.crop.photo, Appearance.of(rgb), self.crop.target, depth > 0)
         return replace(c, refined_iou=iou, ncc=ncc, colour=colour), replace(fit, T_cam_from_canon=T)
 
     def polish(self, placement: Placement) -> Placement:
@@ -79,19 +78,6 @@ class Placer:
             return self.renderer.render(cad_id, T_, K_, S, S, color=False)[1] > 0
 
         return render, crop_intrinsics(K, self.crop.C @ work_from_original(self.img))
-
-
-def other_view(c: CandidateScore, own: list[RotationHypothesis], sym: Symmetry) -> CandidateScore | None:
-    """c at the best of its model's silhouette hypotheses that is a different pose: at least two
-    bins from c's view and not the same pose under the model's symmetry."""
-    R_c = rot_z(c.inplane) @ view_rotation(*view_angles(c.view), 0.0)
-    for h in own:
-        if len(distinct_views([replace(h, view=c.view), h], 2)) < 2:
-            continue
-        R_h = rot_z(h.inplane) @ view_rotation(h.azimuth, h.elevation, 0.0)
-        if symmetric_geodesic_deg(R_h, R_c, sym) > 30.0:
-            return replace(c, view=h.view, inplane=h.inplane)
-    return None
 
 
 def facing(T: np.ndarray, sym: Symmetry) -> np.ndarray:

@@ -24,6 +24,7 @@ import numpy as np
 
 from cad_store.frames import make_transform
 from cad_store.views import bbox_crop_affine
+from workers.stages.detect import mask_iou
 
 # renders the model's silhouette (S, S) bool at T_cam_from_canon with crop intrinsics K_crop
 SilhouetteRenderer = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -48,26 +49,11 @@ def crop_intrinsics(K: np.ndarray, A: np.ndarray) -> np.ndarray:
     return A @ np.asarray(K, np.float64)
 
 
-def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
-    union = np.logical_or(a, b).sum()
-    return float(np.logical_and(a, b).sum() / union) if union else 0.0
-
-
-def rodrigues(w: np.ndarray) -> np.ndarray:
-    """Rotation matrix of the axis-angle vector w (radians)."""
-    theta = float(np.linalg.norm(w))
-    if theta < 1e-12:
-        return np.eye(3)
-    k = np.asarray(w, np.float64) / theta
-    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(theta) * Kx + (1 - np.cos(theta)) * Kx @ Kx
-
-
 def perturb(T: np.ndarray, K_crop: np.ndarray, p: np.ndarray) -> np.ndarray:
     """T moved by p = (rx, ry, rz deg about camera axes through the object's origin,
     du, dv crop pixels on the image plane, ds log-depth along the ray)."""
     R, t = T[:3, :3], T[:3, 3]
-    R2 = rodrigues(np.deg2rad(p[:3])) @ R
+    R2 = cv2.Rodrigues(np.deg2rad(np.asarray(p[:3], np.float64)))[0] @ R
     z = t[2]
     t2 = t + np.array([p[3] * z / K_crop[0, 0], p[4] * z / K_crop[1, 1], 0.0])
     t2 = t2 * np.exp(p[5])  # along the ray through the origin: its projection stays put
@@ -95,7 +81,6 @@ def refine_pose(
     shift_step_px: float = 2.0,
     depth_step: float = 0.03,
     min_rot_step_deg: float = 0.75,
-    moments: bool = True,
 ) -> RefineResult:
     """target (S, S) bool: the detected mask in the crop whose intrinsics are K_crop."""
     target = np.asarray(target, bool)
@@ -103,7 +88,7 @@ def refine_pose(
     sil = render(T, K_crop)
     best = mask_iou(sil, target)
     start, renders = best, 1
-    if moments and renders < max_renders:
+    if renders < max_renders:
         T1 = moment_step(T, K_crop, sil, target)
         iou1 = mask_iou(render(T1, K_crop), target)
         renders += 1
@@ -131,12 +116,29 @@ def refine_pose(
 
 
 @dataclass(frozen=True)
+class Appearance:
+    """What appearance_scores compares of one image: gray levels and blurred (r, g) chromaticity.
+    The photo's is computed once per object, a candidate's render's once per placement."""
+
+    gray: np.ndarray  # (S, S) float64
+    chroma: np.ndarray  # (S, S, 2) float64, R / (R + G + B) and G / (R + G + B) after a blur
+
+    @classmethod
+    def of(cls, rgb: np.ndarray) -> "Appearance":
+        gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float64)
+        # compared pixel by pixel after a blur, since the alignment is approximate
+        x = cv2.GaussianBlur(rgb, (0, 0), 2.0).astype(np.float64) + 1.0
+        return cls(gray, x[..., :2] / x.sum(axis=-1, keepdims=True))
+
+
+@dataclass(frozen=True)
 class CropView:
     """One detection seen in the refine crop: built once per object, shared by its candidates."""
 
     C: np.ndarray  # (3, 3) work image -> crop pixels
     target: np.ndarray  # (S, S) bool, the detected mask
     rgb: np.ndarray  # (S, S, 3) uint8, the photo
+    photo: Appearance  # ... as appearance_scores compares it
 
     @classmethod
     def of(cls, rgb: np.ndarray, mask: np.ndarray, bbox, size: int, margin: float) -> "CropView":
@@ -146,10 +148,11 @@ class CropView:
         C2 = np.diag([2.0, 2.0, 1.0]) @ C
         C2[:2, 2] += 0.5  # pixel centres: x2 = 2 x + 0.5
         big = cv2.warpAffine(rgb, C2[:2], (2 * size, 2 * size), flags=cv2.INTER_LINEAR)
-        return cls(C, target, cv2.resize(big, (size, size), interpolation=cv2.INTER_AREA))
+        small = cv2.resize(big, (size, size), interpolation=cv2.INTER_AREA)
+        return cls(C, target, small, Appearance.of(small))
 
 
-def appearance_scores(photo: np.ndarray, render: np.ndarray, target: np.ndarray, rendered: np.ndarray) -> tuple[float, float]:
+def appearance_scores(photo: Appearance, render: Appearance, target: np.ndarray, rendered: np.ndarray) -> tuple[float, float]:
     """(ncc, colour) of a colour render against the photo where both masks agree.
 
     ncc: zero-mean normalised cross-correlation of the gray levels (shading and part layout,
@@ -158,22 +161,12 @@ def appearance_scores(photo: np.ndarray, render: np.ndarray, target: np.ndarray,
     a blur, in (0, 1] (brightness left out: it follows the lighting; per pixel rather than the mean
     colour: measured 61.9 vs 60.2 % top-1 on the tuning set)."""
     both = target & rendered
-    if both.sum() < 20:
+    if np.count_nonzero(both) < 20:
         return 0.0, 0.0
-    g1 = cv2.cvtColor(photo, cv2.COLOR_RGB2GRAY)[both].astype(np.float64)
-    g2 = cv2.cvtColor(render, cv2.COLOR_RGB2GRAY)[both].astype(np.float64)
-    g1 -= g1.mean()
-    g2 -= g2.mean()
+    g1, g2 = photo.gray[both], render.gray[both]
+    g1 = g1 - g1.mean()
+    g2 = g2 - g2.mean()
     den = np.sqrt((g1 ** 2).sum() * (g2 ** 2).sum())
     ncc = float((g1 * g2).sum() / den) if den > 1e-6 else 0.0
-    # colour layout: chromaticities compared pixel by pixel after a blur (the alignment is
-    # approximate), so two models of one category with the same mean colour still differ
-    c1 = _chromaticity(cv2.GaussianBlur(photo, (0, 0), 2.0))[both]
-    c2 = _chromaticity(cv2.GaussianBlur(render, (0, 0), 2.0))[both]
-    return ncc, float(np.exp(-np.linalg.norm(c1 - c2, axis=1) / 0.1).mean())
-
-
-def _chromaticity(rgb: np.ndarray) -> np.ndarray:
-    """Per-pixel (r, g) chromaticity, R / (R + G + B) and G / (R + G + B): unchanged by exposure."""
-    x = rgb.astype(np.float64) + 1.0
-    return x[..., :2] / x.sum(axis=-1, keepdims=True)
+    d = np.linalg.norm(photo.chroma[both] - render.chroma[both], axis=1)
+    return ncc, float(np.exp(-d / 0.1).mean())
