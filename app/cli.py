@@ -297,7 +297,8 @@ def cmd_train(args) -> int:
         out = Path(args.out) if args.out else s.data_dir / "train" / f"posenet-{args.variant}.safetensors"
         path = train_pose(_catalog(), out, s.data_dir / "train" / "sprites", params,
                           PoseNetConfig(backbone=args.backbone, variant=args.variant), sprite_params=sprites,
-                          resume=not args.no_resume, backbone_weights=args.backbone_weights)
+                          resume=not args.no_resume, backbone_weights=args.backbone_weights,
+                          init_weights=args.init)
     print(f"weights written to {path}")
     return 0
 
@@ -360,6 +361,8 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--backbone", default="mobilenet_v3_small",
                     choices=["mobilenet_v3_small", "mobilenet_v3_large", "resnet18", "resnet50"])
     tp.add_argument("--variant", default="proposed", choices=["baseline", "vuf", "vuf_gce", "vuf_full", "proposed"])
+    tp.add_argument("--init", help="continue from this PoseNet weights file (same backbone/variant) under a new "
+                                   "schedule; use a new --seed so it sees new crops")
     for sp, steps, batch in ((td, 4500, 16), (tp, 4000, 32)):
         sp.add_argument("--out", help="weights file (default: under <data dir>/train/)")
         sp.add_argument("--steps", type=int, default=steps)
