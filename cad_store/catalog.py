@@ -8,6 +8,7 @@ from __future__ import annotations
 import hashlib
 import re
 import sqlite3
+import threading
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -59,6 +60,9 @@ class Catalog:
     @classmethod
     def from_settings(cls, settings) -> "Catalog":
         return cls(settings.catalog_db, settings.meshes_dir, settings.max_mesh_faces, settings.render_max_faces)
+
+    def watcher(self) -> "CatalogWatcher":
+        return CatalogWatcher(self.db_path)
 
     def _connect(self) -> sqlite3.Connection:
         db = sqlite3.connect(self.db_path, timeout=30)
@@ -150,6 +154,23 @@ class Catalog:
         return prepare_model(
             data, info.file_type, info.scale, info.up_axis, info.front_axis, self.max_faces, self.render_max_faces
         )
+
+
+class CatalogWatcher:
+    """'Did anyone change the catalog since I last asked?' for ~10 us instead of a listing: SQLite's
+    data_version moves whenever another connection (any process) commits, and this connection of
+    its own never writes."""
+
+    def __init__(self, db_path: Path):
+        self._db = sqlite3.connect(db_path, timeout=30, check_same_thread=False)  # guarded by the lock
+        self._lock = threading.Lock()
+        self._seen: int | None = None
+
+    def changed(self) -> bool:
+        with self._lock:
+            version = self._db.execute("PRAGMA data_version").fetchone()[0]
+            changed, self._seen = version != self._seen, version
+        return changed
 
 
 def _info(row: sqlite3.Row) -> CadModelInfo:

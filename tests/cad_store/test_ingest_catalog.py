@@ -1,6 +1,4 @@
 """Mesh ingest (mesh_invalid reasons) and the SQLite catalog."""
-import io
-
 import numpy as np
 import pytest
 import trimesh
@@ -93,3 +91,21 @@ def test_category_slug():
     assert category_slug(" Dining Table ") == "dining_table"
     with pytest.raises(CadposeError):
         category_slug("../etc")
+
+
+def test_catalog_watcher_sees_every_commit(catalog, tmp_path):
+    """The worker's per-job 'anything new?' check: true once at first, then only after a change,
+    including a change made by another process's connection to the same file."""
+    import sqlite3
+
+    watch = catalog.watcher()
+    assert watch.changed() and not watch.changed()
+    a = catalog.add(_box_bytes("obj").encode(), "box.obj", "crate")
+    assert watch.changed() and not watch.changed()
+    catalog.get(a.cad_id)  # reads are not changes
+    assert not watch.changed()
+    with sqlite3.connect(tmp_path / "c.sqlite") as other:  # e.g. the API process
+        other.execute("UPDATE models SET status = 'ready' WHERE cad_id = ?", (a.cad_id,))
+    assert watch.changed()
+    catalog.remove(a.cad_id)
+    assert watch.changed() and not watch.changed()
