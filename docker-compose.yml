@@ -8,7 +8,7 @@ services:
 
   api:
     build: .
-    command: ["cadpose", "serve", "--host", "0.0.0.0", "--port", "8000", "--workers", "0"]
+    command: ["cadpose", "serve", "--host", "0.0.0.0", "--port", "8000", "--workers", "0", "--api-workers", "2"]
     environment:
       REDIS_URL: redis://redis:6379/0
       CADPOSE_DATA_DIR: /data

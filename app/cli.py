@@ -88,11 +88,19 @@ def cmd_serve(args) -> int:
     children.append(subprocess.Popen([sys.executable, "-m", "app.cli", "cache", "build"], env=env,
                                      preexec_fn=_die_with_parent))
     n_workers = args.workers if args.workers is not None else (1 if embedded else 0)
+    if n_workers > 1 and not s.worker_threads:  # workers on one host share its cores instead of oversubscribing
+        env["CADPOSE_WORKER_THREADS"] = str(max(1, (os.cpu_count() or 1) // n_workers))
     children += [subprocess.Popen([sys.executable, "-m", "app.cli", "worker"], env=env, preexec_fn=_die_with_parent)
                  for _ in range(n_workers)]
+    api_workers = args.api_workers if args.api_workers is not None else s.api_workers
     try:
-        uvicorn.run(create_app(s.model_copy(update={"redis_url": url})), host=args.host, port=args.port,
-                    log_level="info")
+        if api_workers > 1:  # uvicorn's supervisor spawns them; each builds the app from the environment
+            os.environ.update(REDIS_URL=url, CADPOSE_DATA_DIR=str(s.data_dir))
+            uvicorn.run("app.main:create_app", factory=True, host=args.host, port=args.port, workers=api_workers,
+                        log_level="info")
+        else:
+            uvicorn.run(create_app(s.model_copy(update={"redis_url": url})), host=args.host, port=args.port,
+                        log_level="info")
     finally:
         for c in children:
             if c.poll() is None:
@@ -311,6 +319,8 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--host", default="127.0.0.1")
     sv.add_argument("--port", type=int, default=8000)
     sv.add_argument("--workers", type=int, help="local worker processes (default 1 with the embedded Redis, else 0)")
+    sv.add_argument("--api-workers", type=int, help="API processes behind the port (default CADPOSE_API_WORKERS, 1); "
+                                                     "one uvicorn process uses one core")
     sv.set_defaults(func=cmd_serve)
     w = sub.add_parser("worker", help="run one worker against REDIS_URL")
     w.set_defaults(func=cmd_worker)

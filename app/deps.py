@@ -11,21 +11,29 @@ from app.errors import CadposeError, ErrorCode
 from app.queue import JobQueue
 from app.settings import Settings, get_settings
 
+_QUEUE_FIELDS = ("redis_url", "job_ttl_s", "image_ttl_s", "max_queue_depth", "overlay_window_s")
+
 
 @lru_cache(maxsize=4)
-def _queue_for(url: str, job_ttl_s: int, image_ttl_s: int, max_depth: int) -> JobQueue:
-    client = redis.Redis.from_url(url, socket_timeout=5, socket_connect_timeout=2, health_check_interval=10)
-    return JobQueue(client, job_ttl_s, image_ttl_s, max_depth)
+def _queue_for(values: tuple) -> JobQueue:
+    s = dict(zip(_QUEUE_FIELDS, values))
+    client = redis.Redis.from_url(s["redis_url"], socket_timeout=5, socket_connect_timeout=2, health_check_interval=10)
+    return JobQueue(client, s["job_ttl_s"], s["image_ttl_s"], s["max_queue_depth"], s["overlay_window_s"])
 
 
-def get_queue(request: Request) -> JobQueue:
+def queue_of(request: Request) -> JobQueue:
     settings: Settings = request.app.state.settings
     if not settings.redis_url:
         raise CadposeError(ErrorCode.queue_unavailable, "no Redis is configured (REDIS_URL)")
-    return _queue_for(settings.redis_url, settings.job_ttl_s, settings.image_ttl_s, settings.max_queue_depth)
+    return _queue_for(tuple(getattr(settings, f) for f in _QUEUE_FIELDS))
 
 
-def require_api_key(request: Request) -> None:
+async def get_queue(request: Request) -> JobQueue:
+    """The dependency form (async: a sync dependency costs a threadpool hop per request)."""
+    return queue_of(request)
+
+
+async def require_api_key(request: Request) -> None:
     keys = {k.strip() for k in request.app.state.settings.api_keys.split(",") if k.strip()}
     if not keys:
         return
@@ -36,7 +44,7 @@ def require_api_key(request: Request) -> None:
         raise CadposeError(ErrorCode.forbidden, "this API key is not allowed to use this service")
 
 
-def app_settings(request: Request) -> Settings:
+async def app_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 

@@ -5,7 +5,13 @@
   are taken over with XAUTOCLAIM (the pending list is rq's "started registry").
 - `cadpose:job:{id}` hash: the SPEC job record (JSON under `doc`), with a TTL once finished.
 - `cadpose:img:{id}`: the upload's bytes, with a TTL (bounded: uploads are capped in size and the
-  queue in depth), deleted when the job ends.
+  queue in depth); when the job succeeds it is kept `overlay_window_s` more, so an overlay can be
+  drawn on request, and deleted at once otherwise.
+- `cadpose:overlays` stream, same group: overlay requests (GET .../overlay.png); the worker draws
+  the picture from the stored result and photo into `cadpose:overlay:{id}` (same window). Drawing
+  on request keeps ~100 ms of rendering per job off the queue's critical path.
+- Pub/sub `cadpose:done:{id}` (job final) and `cadpose:overlay-ready:{id}` wake waiting requests
+  (POST /v1/estimate, overlay) at once instead of polling.
 - `cadpose:jobs:index` sorted set (created time) for listing; `cadpose:dead` stream: dead letters.
 - `cadpose:idem:{key}` -> job id for Idempotency-Key; `cadpose:worker:{name}` heartbeats.
 """
@@ -21,6 +27,7 @@ from app.errors import CadposeError, ErrorCode
 from app.schemas import ErrorBody, EstimateOptions, Job, JobStage, JobStatus, QueueMessage, Result
 
 STREAM = "cadpose:jobs"
+OVERLAYS = "cadpose:overlays"
 GROUP = "workers"
 DEAD = "cadpose:dead"
 INDEX = "cadpose:jobs:index"
@@ -36,6 +43,18 @@ def image_key(job_id: str) -> str:
     return f"cadpose:img:{job_id}"
 
 
+def overlay_key(job_id: str) -> str:
+    return f"cadpose:overlay:{job_id}"
+
+
+def done_channel(job_id: str) -> str:
+    return f"cadpose:done:{job_id}"
+
+
+def overlay_channel(job_id: str) -> str:
+    return f"cadpose:overlay-ready:{job_id}"
+
+
 def worker_key(name: str) -> str:
     return f"cadpose:worker:{name}"
 
@@ -45,19 +64,27 @@ def _now() -> str:
 
 
 class JobQueue:
-    def __init__(self, client: redis.Redis, job_ttl_s: int = 86400, image_ttl_s: int = 3600, max_depth: int = 1000):
+    def __init__(self, client: redis.Redis, job_ttl_s: int = 86400, image_ttl_s: int = 3600, max_depth: int = 1000,
+                 overlay_window_s: int = 900):
         self.r = client
         self.job_ttl_s = job_ttl_s
         self.image_ttl_s = image_ttl_s
         self.max_depth = max_depth
+        self.overlay_window_s = overlay_window_s
+        self._depth_checked = (0.0, 0)  # (monotonic time, depth): see enqueue
+
+    @classmethod
+    def from_settings(cls, client: redis.Redis, settings) -> "JobQueue":
+        return cls(client, settings.job_ttl_s, settings.image_ttl_s, settings.max_queue_depth, settings.overlay_window_s)
 
     # -- setup / health ----------------------------------------------------------------------
     def ensure_group(self) -> None:
-        try:
-            self.r.xgroup_create(STREAM, GROUP, id="0", mkstream=True)
-        except redis.ResponseError as exc:
-            if "BUSYGROUP" not in str(exc):
-                raise
+        for stream in (STREAM, OVERLAYS):
+            try:
+                self.r.xgroup_create(stream, GROUP, id="0", mkstream=True)
+            except redis.ResponseError as exc:
+                if "BUSYGROUP" not in str(exc):
+                    raise
 
     def ping(self) -> bool:
         return bool(self.r.ping())
@@ -106,7 +133,7 @@ class JobQueue:
                     return self.get(existing.decode()), False
                 except CadposeError:
                     pass
-        if self.depth() >= self.max_depth:
+        if self._recent_depth() >= self.max_depth:
             raise CadposeError(ErrorCode.queue_unavailable, f"the queue holds {self.max_depth} jobs; retry later")
         job_id = "job_" + secrets.token_hex(10)
         now = _now()
@@ -121,6 +148,15 @@ class JobQueue:
         pipe.xadd(STREAM, {"msg": msg.model_dump_json()})
         pipe.execute()
         return job, True
+
+    def _recent_depth(self, max_age_s: float = 0.1) -> int:
+        """depth() re-read at most every 0.1 s per process: an XINFO round trip per upload cost ~0.1 ms,
+        and the bound it enforces (Redis memory) tolerates the few uploads of 0.1 s past it."""
+        t, depth = self._depth_checked
+        now = time.monotonic()
+        if now - t > max_age_s or depth >= self.max_depth:
+            self._depth_checked = (now, depth := self.depth())
+        return depth
 
     def list(self, status: JobStatus | None = None, since: float | None = None, limit: int = 50,
              after: str | None = None) -> tuple[list[Job], str | None]:
@@ -155,14 +191,40 @@ class JobQueue:
         job = self.get(job_id)
         if job.status in FINAL:
             pipe = self.r.pipeline()
-            pipe.delete(job_key(job_id), image_key(job_id), f"cadpose:overlay:{job_id}")
+            pipe.delete(job_key(job_id), image_key(job_id), overlay_key(job_id))
             pipe.zrem(INDEX, job_id)
             pipe.execute()
             return job
         job = job.model_copy(update={"status": JobStatus.cancelled, "updated_at": _now()})
-        self._save(job, ttl=self.job_ttl_s)
-        self.r.delete(image_key(job_id))
+        pipe = self.r.pipeline()
+        self._save(job, ttl=self.job_ttl_s, pipe=pipe)
+        pipe.delete(image_key(job_id))
+        pipe.publish(done_channel(job_id), job.status.value)
+        pipe.execute()
         return job
+
+    # -- overlays (drawn on request by a worker) -----------------------------------------------
+    def overlay(self, job_id: str) -> bytes | None:
+        return self.r.get(overlay_key(job_id))
+
+    def request_overlay(self, job_id: str, wait_s: float) -> bool:
+        """Ask a worker to draw the overlay; False when the photo is no longer kept. Concurrent
+        requests for one job make one stream entry (a marker that lives as long as a request waits)."""
+        if not self.r.exists(image_key(job_id)):
+            return False
+        if self.r.set(f"cadpose:overlay-req:{job_id}", 1, nx=True, ex=max(1, int(wait_s))):
+            self.r.xadd(OVERLAYS, {"job_id": job_id}, maxlen=10_000, approximate=True)
+        return True
+
+    def store_overlay(self, job_id: str, png: bytes | None) -> None:
+        """The drawn PNG (kept as long as the photo), or None when it cannot be drawn; wakes the waiters."""
+        left = self.r.ttl(image_key(job_id))  # -2 gone, -1 no expiry
+        pipe = self.r.pipeline()
+        if png is not None:
+            pipe.set(overlay_key(job_id), png, ex=left if left > 0 else max(1, self.overlay_window_s))
+        pipe.delete(f"cadpose:overlay-req:{job_id}")
+        pipe.publish(overlay_channel(job_id), "ready" if png is not None else "unavailable")
+        pipe.execute()
 
     # -- worker side ---------------------------------------------------------------------------
     def start(self, job_id: str, attempts: int) -> Job | None:
@@ -186,9 +248,6 @@ class JobQueue:
     def image(self, job_id: str) -> bytes | None:
         return self.r.get(image_key(job_id))
 
-    def store_overlay(self, job_id: str, png: bytes) -> None:
-        self.r.set(f"cadpose:overlay:{job_id}", png, ex=self.job_ttl_s)
-
     def finish(self, job_id: str, entry_id, result: Result | None = None, error: ErrorBody | None = None) -> None:
         """Store the outcome and XACK in one transaction; a finished job is never rewritten."""
         job = self.get(job_id)
@@ -209,6 +268,10 @@ class JobQueue:
                 pipe.xadd(DEAD, {"job_id": job_id, "code": error.code if error else "internal"})
             self._save(job, ttl=self.job_ttl_s, pipe=pipe)
             pipe.hincrby("cadpose:metrics:jobs", job.status.value, 1)
-        pipe.delete(image_key(job_id))
+        if job.status == JobStatus.succeeded and self.overlay_window_s > 0:
+            pipe.expire(image_key(job_id), self.overlay_window_s)  # for an overlay drawn on request
+        else:
+            pipe.delete(image_key(job_id))
         pipe.xack(STREAM, GROUP, entry_id)
+        pipe.publish(done_channel(job_id), job.status.value)
         pipe.execute()

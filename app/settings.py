@@ -44,9 +44,17 @@ class Settings(BaseSettings):
     pose_weights: Path | None = Field(
         default=None, description="rotation network weights (default: the shipped PoseNet checkpoint, if present)")
     # Service and queue.
+    api_workers: int = Field(default=1, description="cadpose serve: API processes (uvicorn workers) behind the port")
+    worker_threads: int = Field(
+        default=0, description="torch/OpenCV threads per worker process (0: all cores; cadpose serve --workers N "
+                               "sets cores / N)")
     api_keys: str = Field(default="", description="comma-separated Bearer keys; empty = no auth")
     job_ttl_s: int = 86400  # finished job records are kept this long
     image_ttl_s: int = 3600  # an upload waits at most this long for a worker
+    overlay_window_s: int = Field(
+        default=900, description="a succeeded job's photo is kept this long so GET .../overlay.png can be drawn on "
+                                 "request (0: no overlays); bounds Redis memory to ~window x jobs/s x upload size")
+    overlay_timeout_s: float = 15.0  # GET .../overlay.png waits this long for a worker to draw it
     max_queue_depth: int = 1000  # bounds Redis memory: depth x upload size (typical photos: ~3 GB at most)
     visibility_timeout_s: float = 60.0  # a job idle this long in another worker's hands is taken over
     max_attempts: int = 3

@@ -1,5 +1,9 @@
 """The worker loop: XREADGROUP -> estimate -> store result -> XACK. No vision code here.
 
+- One XREADGROUP reads two streams: jobs, and overlay requests (drawn first: a client is waiting
+  on each, and one costs ~100 ms). An overlay request is acknowledged when read: at most once,
+  as a lost one is simply asked for again when its request times out.
+
 - New entries come from XREADGROUP; entries another worker left idle past the visibility timeout
   are taken over with XAUTOCLAIM (that worker died or hung).
 - While a job runs, a heartbeat thread renews this worker's key (for /readyz) and XCLAIMs the
@@ -22,7 +26,7 @@ from dataclasses import dataclass
 import redis
 
 from app.errors import CadposeError
-from app.queue import GROUP, STREAM, JobQueue
+from app.queue import GROUP, OVERLAYS, STREAM, JobQueue
 from app.schemas import ErrorBody, QueueMessage
 
 log = logging.getLogger("cadpose.worker")
@@ -77,7 +81,9 @@ class Consumer:
         last_reload = time.monotonic()
         try:
             while not self.stopping.is_set() and (max_jobs is None or done < max_jobs):
-                entries = self._next_entries()
+                overlays, entries = self._next_entries()
+                for entry_id, fields in overlays:
+                    self.draw_overlay(entry_id, fields)
                 if not entries and time.monotonic() - last_reload > 5.0:  # idle: pick up new models
                     last_reload = time.monotonic()
                     if self.pipeline.reload():
@@ -100,10 +106,11 @@ class Consumer:
         _, claimed, *_ = self.queue.r.xautoclaim(STREAM, GROUP, self.name, idle_ms, "0-0", count=self.config.batch)
         claimed = [(e, f) for e, f in claimed if f]  # entries trimmed meanwhile come back empty
         if claimed:
-            return claimed
-        resp = self.queue.r.xreadgroup(GROUP, self.name, {STREAM: ">"}, count=self.config.batch,
+            return [], claimed
+        resp = self.queue.r.xreadgroup(GROUP, self.name, {OVERLAYS: ">", STREAM: ">"}, count=self.config.batch,
                                        block=self.config.block_ms)
-        return resp[0][1] if resp else []
+        got = {(name.decode() if isinstance(name, bytes) else name): entries for name, entries in resp or []}
+        return got.get(OVERLAYS, []), got.get(STREAM, [])
 
     def _deliveries(self, entry_id) -> int:
         info = self.queue.r.xpending_range(STREAM, GROUP, entry_id, entry_id, 1)
@@ -135,13 +142,8 @@ class Consumer:
         try:
             if self.pipeline.reload():  # models that became ready since the last job
                 self._publish_catalog()
-            est = self.pipeline.estimate_detailed(data, msg.options,
-                                                  on_stage=lambda s: self.queue.set_stage(msg.job_id, s))
-            self.queue.finish(msg.job_id, entry_id, result=est.result)
-            # the picture comes after the result: clients polling for the pose do not wait ~90 ms for it
-            overlay = self._overlay_png(data, est)
-            if overlay is not None:
-                self.queue.store_overlay(msg.job_id, overlay)
+            result = self.pipeline.estimate(data, msg.options, on_stage=lambda s: self.queue.set_stage(msg.job_id, s))
+            self.queue.finish(msg.job_id, entry_id, result=result)
         except CadposeError as err:
             self._fail(msg.job_id, entry_id, err.code.value, err.message)
         except redis.RedisError:
@@ -158,19 +160,30 @@ class Consumer:
         cache = self.pipeline.cache
         self.queue.publish_catalog(len(cache.models), len(self.pipeline.catalog.list()), cache.categories())
 
-    def _overlay_png(self, data: bytes, est) -> bytes | None:
-        """The photo with the chosen models drawn over it (GET /v1/jobs/{id}/overlay.png)."""
+    def draw_overlay(self, entry_id, fields) -> None:
+        """GET /v1/jobs/{id}/overlay.png asked for it: draw the stored result over the kept photo."""
+        self.queue.r.xack(OVERLAYS, GROUP, entry_id)
+        job_id = (fields.get(b"job_id") or fields.get("job_id") or b"").decode()
+        png = None
         try:
-            import cv2
+            job = self.queue.get(job_id)
+            data = self.queue.image(job_id)
+            if job.result is not None and data is not None:
+                png = self._overlay_png(data, job.result)
+        except CadposeError:
+            pass  # the job expired or was deleted
+        except Exception:  # a picture must never take the worker down
+            log.exception("overlay of %s failed", job_id)
+        self.queue.store_overlay(job_id, png)
 
-            from workers.overlay import overlay_image
+    def _overlay_png(self, data: bytes, result) -> bytes | None:
+        import cv2
 
-            picture = overlay_image(self.pipeline, data, est, max_side=800)  # a preview, not a deliverable
-            ok, buf = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 1])
-            return buf.tobytes() if ok else None
-        except Exception:  # a picture must never fail the job
-            log.exception("overlay failed")
-            return None
+        from workers.overlay import overlay_image
+
+        picture = overlay_image(self.pipeline, data, result, max_side=800)  # a preview, not a deliverable
+        ok, buf = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        return buf.tobytes() if ok else None
 
     def _fail(self, job_id: str, entry_id, code: str, message: str) -> None:
         try:
@@ -184,8 +197,14 @@ def run_worker(settings, max_jobs: int | None = None, config: ConsumerConfig = C
     from workers.pipeline import Pipeline
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    if settings.worker_threads > 0:  # several workers on one host: each gets its share of the cores
+        import cv2
+        import torch
+
+        torch.set_num_threads(settings.worker_threads)
+        cv2.setNumThreads(settings.worker_threads)
     client = redis.Redis.from_url(settings.redis_url)
-    consumer = Consumer(JobQueue(client), Pipeline(settings=settings), config)
+    consumer = Consumer(JobQueue.from_settings(client, settings), Pipeline(settings=settings), config)
     consumer.install_signal_handlers()
     log.info("worker %s serving %s", consumer.name, settings.redis_url)
     while not consumer.stopping.is_set():

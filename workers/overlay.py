@@ -32,32 +32,41 @@ def draw_overlay(
     return out
 
 
-def overlay_image(pipeline, data: bytes, est, max_side: int = 1600) -> np.ndarray:
-    """An Estimate (workers.pipeline) drawn over its photo -> (h, w, 3) uint8 RGB, long side <= max_side."""
+def overlay_image(pipeline, data: bytes, result, max_side: int = 1600, image=None) -> np.ndarray:
+    """A Result (the SPEC body) drawn over its photo -> (h, w, 3) uint8 RGB, long side <= max_side.
+
+    It draws the reported poses themselves (model frame, metres, back through each model's
+    canonical transform), so the picture shows exactly what a client received. image: the decoded
+    photo when the caller has it (estimate_detailed's), else the bytes are decoded again."""
     from workers.stages.decode import decode_image
 
-    img = est.image if est.image is not None else decode_image(data, pipeline.settings)
+    img = image if image is not None else decode_image(data, pipeline.settings)
     rgb = img.rgb
     if max(rgb.shape[:2]) > max_side:
         f = max_side / max(rgb.shape[:2])
         rgb = cv2.resize(rgb, (round(rgb.shape[1] * f), round(rgb.shape[0] * f)), interpolation=cv2.INTER_AREA)
-    k = est.result.intrinsics
+    k = result.intrinsics
     sx, sy = rgb.shape[1] / img.original_width, rgb.shape[0] / img.original_height
     Kw = np.array([[k.fx * sx, 0, (k.cx + 0.5) * sx - 0.5], [0, k.fy * sy, (k.cy + 0.5) * sy - 0.5], [0, 0, 1]])
     models = []
-    for o, obj in zip(est.objects, est.result.objects):
-        pipeline.ensure_render_model(o.model.cad_id)
-        models.append((o.model.cad_id, o.fit.T_cam_from_canon, f"{obj.name} ({obj.confidence:.2f})"))
+    for obj in result.objects:
+        views = pipeline.cache.models.get(obj.cad_id)
+        if views is None:  # removed from the catalog since
+            continue
+        pipeline.ensure_render_model(obj.cad_id)
+        T_cam_from_canon = np.asarray(obj.pose, float) @ np.linalg.inv(views.T_canon_from_model)
+        models.append((obj.cad_id, T_cam_from_canon, f"{obj.name} ({obj.confidence:.2f})"))
     return draw_overlay(rgb, models, Kw)
 
 
 def write_overlay(pipeline, data: bytes, est, out) -> None:
-    """overlay_image written as a PNG file."""
+    """overlay_image of an Estimate (workers.pipeline) written as a PNG file."""
     from pathlib import Path
 
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(out), cv2.cvtColor(overlay_image(pipeline, data, est), cv2.COLOR_RGB2BGR))
+    picture = overlay_image(pipeline, data, est.result, image=est.image)
+    cv2.imwrite(str(out), cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
 
 
 def _draw_axes(img: np.ndarray, T: np.ndarray, K: np.ndarray, r_len: float) -> None:

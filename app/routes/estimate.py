@@ -1,15 +1,14 @@
 """POST /v1/estimate: the synchronous form of POST /v1/jobs (200 with the job, or 202 on timeout)."""
 from __future__ import annotations
 
-import asyncio
-import time
 from typing import Annotated
 
 from fastapi import APIRouter, File, Form, Header, Query, Request, UploadFile
 from fastapi.responses import JSONResponse
 
 from app.deps import QueueDep, SettingsDep
-from app.queue import FINAL
+from app.notify import next_message, subscription
+from app.queue import FINAL, done_channel
 from app.routes.jobs import submit, with_links
 from app.schemas import Job
 
@@ -30,10 +29,10 @@ async def estimate(
     idempotency_key: Annotated[str | None, Header(alias="Idempotency-Key")] = None,
 ):
     job, _ = await submit(request, queue, settings, image, intrinsics, category, max_objects, bbox, idempotency_key)
-    deadline = time.monotonic() + (timeout_s or settings.estimate_timeout_s)
-    while time.monotonic() < deadline:
-        job = queue.get(job.job_id)
-        if job.status in FINAL:
-            return JSONResponse(with_links(job, request).model_dump(mode="json"), status_code=200)
-        await asyncio.sleep(0.05)
-    return JSONResponse(with_links(job, request).model_dump(mode="json"), status_code=202)
+    if job.status not in FINAL:  # the worker publishes on done_channel when the job ends (or is cancelled)
+        async with subscription(settings.redis_url, done_channel(job.job_id)) as pubsub:
+            job = queue.get(job.job_id)  # it may have ended before we subscribed
+            if job.status not in FINAL:
+                await next_message(pubsub, timeout_s or settings.estimate_timeout_s)
+                job = queue.get(job.job_id)
+    return JSONResponse(with_links(job, request).model_dump(mode="json"), status_code=200 if job.status in FINAL else 202)

@@ -5,7 +5,7 @@ import redis
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse, PlainTextResponse
 
-from app.deps import get_queue
+from app.deps import queue_of
 from app.errors import CadposeError
 from app.queue import STAGE_BUCKETS_MS
 
@@ -21,7 +21,7 @@ def healthz() -> dict:
 def readyz(request: Request):
     checks: dict[str, object] = {}
     try:
-        queue = get_queue(request)
+        queue = queue_of(request)
         checks["queue"] = queue.ping()
         workers = queue.live_workers()
         checks["workers"] = len(workers)
@@ -38,7 +38,7 @@ def readyz(request: Request):
 def metrics(request: Request) -> str:
     lines = []
     try:
-        queue = get_queue(request)
+        queue = queue_of(request)
         lines += ["# TYPE cadpose_queue_depth gauge", f"cadpose_queue_depth {queue.depth()}",
                   "# TYPE cadpose_workers gauge", f"cadpose_workers {len(queue.live_workers())}",
                   "# TYPE cadpose_jobs_total counter"]

@@ -9,6 +9,8 @@ from fastapi.responses import JSONResponse, Response
 
 from app.deps import QueueDep, SettingsDep
 from app.errors import CadposeError, ErrorCode
+from app.notify import next_message, subscription
+from app.queue import overlay_channel
 from app.schemas import Job, JobList, JobStatus
 from app.uploads import parse_options, read_photo
 
@@ -16,7 +18,8 @@ router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
 
 
 def with_links(job: Job, request: Request) -> Job:
-    base = str(request.url_for("get_job", job_id=job.job_id))
+    # built from the router's prefix: url_for scans every route (~0.1 ms, 8 % of an upload's CPU)
+    base = f"{str(request.base_url).rstrip('/')}{router.prefix}/{job.job_id}"
     return job.model_copy(update={"links": {"self": base, "overlay": base + "/overlay.png"}})
 
 
@@ -75,11 +78,26 @@ def delete_job(job_id: str, request: Request, queue: QueueDep) -> Job:
 
 
 @router.get("/{job_id}/overlay.png", responses={200: {"content": {"image/png": {}}}})
-def get_overlay(job_id: str, queue: QueueDep) -> Response:
+async def get_overlay(job_id: str, queue: QueueDep, settings: SettingsDep) -> Response:
+    """Drawn by a worker on the first request (from the stored result and photo), then kept."""
     job = queue.get(job_id)
-    png = queue.r.get(f"cadpose:overlay:{job_id}")
+    png = queue.overlay(job_id)
+    if png is not None:
+        return Response(png, media_type="image/png")
+    if job.status != JobStatus.succeeded:
+        raise CadposeError(ErrorCode.not_found, f"job '{job_id}' is {job.status.value}; its overlay exists once it succeeds")
+    gone = CadposeError(ErrorCode.not_found, f"the photo of job '{job_id}' is kept {settings.overlay_window_s} s after "
+                                             "the job ends (CADPOSE_OVERLAY_WINDOW_S); its overlay can no longer be drawn")
+    async with subscription(settings.redis_url, overlay_channel(job_id)) as pubsub:
+        png = queue.overlay(job_id)
+        if png is None:
+            if not queue.request_overlay(job_id, settings.overlay_timeout_s):
+                raise gone
+            outcome = await next_message(pubsub, settings.overlay_timeout_s)
+            png = queue.overlay(job_id)
+            if png is None and outcome is None:
+                raise CadposeError(ErrorCode.queue_unavailable,
+                                   f"no worker drew the overlay within {settings.overlay_timeout_s:g} s; retry later")
     if png is None:
-        why = "it is rendered just after the result; retry in a moment" if job.status.value == "succeeded" else \
-            "its overlay exists once it succeeds"
-        raise CadposeError(ErrorCode.not_found, f"job '{job_id}' is {job.status.value}; {why}")
+        raise gone
     return Response(png, media_type="image/png")

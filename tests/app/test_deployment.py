@@ -1,8 +1,6 @@
 """No Docker engine runs here: check that the compose file parses and its commands exist in the CLI."""
 from pathlib import Path
 
-import pytest
-
 from app.cli import build_parser
 
 ROOT = Path(__file__).parents[2]

@@ -4,8 +4,8 @@ import io
 import threading
 import time
 
+import numpy as np
 import pytest
-import redis
 from fastapi.testclient import TestClient
 from PIL import Image
 
@@ -42,6 +42,24 @@ def _worker(rds, pipeline, **kw):
     return Consumer(JobQueue(rds), pipeline, ConsumerConfig(block_ms=100, **kw), name=kw.pop("name", None))
 
 
+def _get_while_worker_serves(api, url, worker):
+    """GET url from a thread while the worker serves in this one (the renderer's EGL context is
+    bound to the thread that made it, as in a worker process)."""
+    got = {}
+
+    def client():
+        try:
+            got["r"] = api.get(url)
+        finally:
+            worker.stopping.set()
+
+    t = threading.Thread(target=client)
+    t.start()
+    worker.run()
+    t.join(timeout=30)
+    return got["r"]
+
+
 def _png(w, h):
     buf = io.BytesIO()
     Image.new("RGB", (w, h), (10, 200, 30)).save(buf, "PNG")
@@ -64,9 +82,12 @@ def test_job_lifecycle(api, rds, small_pipeline, chair_jpeg):
     assert res["intrinsics_source"] == "client" and len(res["objects"]) == len(direct.objects) == 1
     assert res["objects"][0]["cad_id"] == direct.objects[0].cad_id and res["objects"][0]["pose"] == direct.objects[0].pose
     assert res["objects"][0]["category"] == "chair"
-    png = api.get(f"/v1/jobs/{job['job_id']}/overlay.png")
+    # the photo is kept for the overlay window only; the overlay is drawn when first asked for
+    assert 0 < rds.ttl(f"cadpose:img:{job['job_id']}") <= 900
+    assert not rds.exists(f"cadpose:overlay:{job['job_id']}")
+    png = _get_while_worker_serves(api, f"/v1/jobs/{job['job_id']}/overlay.png", _worker(rds, small_pipeline))
     assert png.status_code == 200 and png.content[:4] == b"\x89PNG"
-    assert rds.exists(f"cadpose:img:{job['job_id']}") == 0  # the upload is gone once done
+    assert api.get(f"/v1/jobs/{job['job_id']}/overlay.png").content == png.content  # kept, no worker needed
     metrics = api.get("/metrics").text
     assert 'cadpose_jobs_total{status="succeeded"} 1' in metrics
     assert 'cadpose_stage_ms_count{stage="total"} 1' in metrics and 'le="+Inf"' in metrics
@@ -122,6 +143,49 @@ def test_sync_estimate_times_out_to_202_then_returns_200(api, rds, small_pipelin
     r = api.post("/v1/estimate", params={"timeout_s": 30}, files={"image": ("a.png", _png(400, 300), "image/png")})
     t.join(timeout=60)
     assert r.status_code == 200 and r.json()["status"] == "succeeded"
+
+
+def test_overlay_drawn_from_the_reported_pose(rds, small_pipeline, chair_jpeg):
+    """The worker draws the result a client received: the model lands where the photo's chair is."""
+    import cv2
+
+    from workers.overlay import overlay_image
+
+    data, cad_id = chair_jpeg
+    est = small_pipeline.estimate_detailed(data, EstimateOptions(category="chair"))
+    assert est.result.objects[0].cad_id == cad_id
+    plain = est.image.rgb
+    drawn = overlay_image(small_pipeline, data, est.result)
+    changed = np.abs(drawn.astype(int) - plain.astype(int)).sum(axis=2) > 30
+    obj_mask = cv2.resize(est.objects[0].instance.mask.astype(np.uint8), changed.shape[::-1]) > 0
+    inside = changed[obj_mask].mean()
+    outside = changed[~obj_mask].mean()
+    assert inside > 0.6 and outside < 0.05, (inside, outside)
+
+
+def test_overlay_errors(api, rds, small_settings, small_pipeline, chair_jpeg):
+    data, _ = chair_jpeg
+    fast = small_settings.model_copy(update={"redis_url": REDIS_URL, "overlay_timeout_s": 0.3})
+    client = TestClient(create_app(fast))
+    job = client.post("/v1/jobs", files={"image": ("c.jpg", data, "image/jpeg")}).json()
+    assert client.get(f"/v1/jobs/{job['job_id']}/overlay.png").json()["error"]["code"] == "not_found"  # queued
+    assert _worker(rds, small_pipeline).run(max_jobs=1) == 1
+    r = client.get(f"/v1/jobs/{job['job_id']}/overlay.png")  # succeeded, but no worker is running
+    assert r.status_code == 503 and r.json()["error"]["code"] == "queue_unavailable" and r.headers["Retry-After"]
+    rds.delete(f"cadpose:img:{job['job_id']}")  # past the overlay window
+    r = client.get(f"/v1/jobs/{job['job_id']}/overlay.png")
+    assert r.status_code == 404 and "CADPOSE_OVERLAY_WINDOW_S" in r.json()["error"]["message"]
+    # a request whose photo vanished while it waited is answered at once, not after the timeout
+    q = JobQueue(rds)
+    q.store_overlay(job["job_id"], None)
+    assert not rds.exists(f"cadpose:overlay:{job['job_id']}")
+
+
+def test_no_overlay_window_deletes_the_photo(rds, small_pipeline, chair_jpeg):
+    q = JobQueue(rds, overlay_window_s=0)
+    job, _ = q.enqueue(chair_jpeg[0], EstimateOptions())
+    Consumer(q, small_pipeline, ConsumerConfig(block_ms=100)).run(max_jobs=1)
+    assert q.get(job.job_id).status.value == "succeeded" and not rds.exists(f"cadpose:img:{job.job_id}")
 
 
 def test_abandoned_job_is_taken_over_once(api, rds, small_pipeline, chair_jpeg):
@@ -191,7 +255,8 @@ def test_cad_model_upload_onboarding_and_delete(rds, small_settings, small_pipel
     assert client.get(f"/v1/cad-models/{info['cad_id']}/preview.png").status_code == 404
     from workers.pipeline import Pipeline
 
-    Pipeline(settings=settings)  # a worker starting on this data dir onboards the pending upload
+    pipeline = Pipeline(settings=settings)  # a worker starting on this data dir onboards the pending upload
+    assert pipeline.reload() == 0 and info["cad_id"] in pipeline.cache.models  # nothing changed since
     got = client.get(f"/v1/cad-models/{info['cad_id']}").json()
     assert got["status"] == "ready" and got["cached_bins"] == 288
     png = client.get(f"/v1/cad-models/{info['cad_id']}/preview.png")
@@ -199,3 +264,17 @@ def test_cad_model_upload_onboarding_and_delete(rds, small_settings, small_pipel
     assert client.get("/v1/cad-models").json()["count"] == 1
     assert client.delete(f"/v1/cad-models/{info['cad_id']}").status_code == 200
     assert client.get(f"/v1/cad-models/{info['cad_id']}").json()["error"]["code"] == "not_found"
+    assert pipeline.reload() == 1 and info["cad_id"] not in pipeline.cache.models  # the running worker drops it
+
+
+def test_full_queue_refuses_with_503(rds, small_settings):
+    """max_queue_depth bounds Redis memory; the depth is re-read at most every 0.1 s per process."""
+    settings = small_settings.model_copy(update={"redis_url": REDIS_URL, "max_queue_depth": 3})
+    client = TestClient(create_app(settings))
+    JobQueue(rds).ensure_group()
+    for _ in range(3):
+        assert client.post("/v1/jobs", files={"image": ("a.png", _png(400, 300), "image/png")}).status_code == 202
+    time.sleep(0.15)
+    r = client.post("/v1/jobs", files={"image": ("a.png", _png(400, 300), "image/png")})
+    assert r.status_code == 503 and r.json()["error"]["code"] == "queue_unavailable" and r.headers["Retry-After"]
+    assert rds.xlen(STREAM) == 3

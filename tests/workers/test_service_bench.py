@@ -51,5 +51,8 @@ def test_service_bench_reduced(small_settings, tmp_path):
     assert [r[0] for r in rows] == ["1", "2"], report
     for _, jobs, ok, failed, other in rows:
         assert int(jobs) == 3 and int(ok) == 3 and failed == "0" and other == "0", report
-    assert "overhead = e2e - estimate()" in report
+    q = re.search(r"\| \*\*queue overhead\*\*.*?\| \*\*([0-9.]+)\*\* \|", report)
+    assert q and 0 < float(q.group(1)) < 1000, report
+    first = re.search(r"first fetch median ([0-9]+) ms, cached fetch median ([0-9.]+) ms \(([0-9]) jobs\)", report)
+    assert first and int(first.group(3)) == 2 and "errors" not in first.group(0), report
     assert client.dbsize() == 0

@@ -28,7 +28,8 @@ def compare_overlays(set_dir: Path, overrides: dict, out: Path, n: int = 4, star
         pair = []
         for config in (replace(DEFAULT_CONFIG, **overrides), DEFAULT_CONFIG):
             pipeline.config = config
-            pic = overlay_image(pipeline, data, pipeline.estimate_detailed(data, options))
+            est = pipeline.estimate_detailed(data, options)
+            pic = overlay_image(pipeline, data, est.result, image=est.image)
             g = cv2.resize(gt.astype(np.uint8), (pic.shape[1], pic.shape[0]), interpolation=cv2.INTER_NEAREST)
             contours, _ = cv2.findContours(g, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
             cv2.drawContours(pic, contours, -1, (255, 255, 255), 1, cv2.LINE_AA)
