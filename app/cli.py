@@ -257,7 +257,8 @@ def cmd_bench(args) -> int:
         from workers.bench.correlation import correlate_estimators
 
         ensure_ready()
-        print(correlate_estimators(Path(args.set), limit=args.limit, scorer=args.scorer))
+        print(correlate_estimators(Path(args.set), limit=args.limit, scorer=args.scorer,
+                                   weights=tuple(args.weights) if args.weights else None))
     elif args.action == "compare-overlays":
         from workers.bench.compare_overlays import compare_overlays
         from workers.config import parse_overrides
@@ -287,7 +288,8 @@ def cmd_train(args) -> int:
 
     s = _settings()
     sprites = SpriteParams(per_model=args.sprites_per_model)
-    params = TrainParams(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed, workers=args.loader_workers)
+    params = TrainParams(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed, workers=args.loader_workers,
+                         threads=args.threads)
     if args.what == "detector":
         from workers.nets.segnet import SegNetConfig
         from workers.training.train_detector import train_detector
@@ -381,7 +383,8 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--seed", type=int, default=0)
         sp.add_argument("--backbone-weights", help="torchvision-format backbone state dict to start from (file path)")
         sp.add_argument("--sprites-per-model", type=int, default=96)
-        sp.add_argument("--loader-workers", type=int, default=1)
+        sp.add_argument("--loader-workers", type=int, default=1, help="sample-generating processes (0: in-process)")
+        sp.add_argument("--threads", type=int, default=2, help="torch threads of the training process")
         sp.add_argument("--no-resume", action="store_true", help="start over even if a resume checkpoint exists")
     t.set_defaults(func=cmd_train)
 
@@ -435,6 +438,8 @@ def build_parser() -> argparse.ArgumentParser:
     bc.add_argument("--set", default="out/bench/default")
     bc.add_argument("--limit", type=int)
     bc.add_argument("--scorer", default="sm-at", choices=SCORERS)
+    bc.add_argument("--weights", nargs=2, metavar=("CONVENTIONAL", "PROPOSED"),
+                    help="compare the priors of two PoseNet weights files (e.g. baseline vs proposed variant)")
     bco = bsub.add_parser("compare-overlays", help="overlays with PipelineConfig overrides (left) vs the default (right)")
     bco.add_argument("--set", default="out/bench/default")
     bco.add_argument("--config", nargs="*", default=["refine=false"], metavar="FIELD=JSON")

@@ -47,6 +47,11 @@ def overlay_key(job_id: str) -> str:
     return f"cadpose:overlay:{job_id}"
 
 
+def overlay_request_key(job_id: str) -> str:
+    """Set while a request for the job's overlay is waiting: one stream entry for concurrent requests."""
+    return f"cadpose:overlay-req:{job_id}"
+
+
 def done_channel(job_id: str) -> str:
     return f"cadpose:done:{job_id}"
 
@@ -212,7 +217,7 @@ class JobQueue:
         requests for one job make one stream entry (a marker that lives as long as a request waits)."""
         if not self.r.exists(image_key(job_id)):
             return False
-        if self.r.set(f"cadpose:overlay-req:{job_id}", 1, nx=True, ex=max(1, int(wait_s))):
+        if self.r.set(overlay_request_key(job_id), 1, nx=True, ex=max(1, int(wait_s))):
             self.r.xadd(OVERLAYS, {"job_id": job_id}, maxlen=10_000, approximate=True)
         return True
 
@@ -222,7 +227,7 @@ class JobQueue:
         pipe = self.r.pipeline()
         if png is not None:
             pipe.set(overlay_key(job_id), png, ex=left if left > 0 else max(1, self.overlay_window_s))
-        pipe.delete(f"cadpose:overlay-req:{job_id}")
+        pipe.delete(overlay_request_key(job_id))
         pipe.publish(overlay_channel(job_id), "ready" if png is not None else "unavailable")
         pipe.execute()
 

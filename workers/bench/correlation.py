@@ -30,20 +30,32 @@ def correlation_table(rows) -> dict[str, dict]:
     return {c: {"n": len(v), "mean_s_corr": float(np.mean(v))} for c, v in groups.items()}
 
 
-def correlate_estimators(set_dir, limit: int | None = None, scorer: str = "sm-at") -> str:
-    """Table 7 layout for two rotation estimators of this pipeline: the silhouette search alone
-    ("conventional") vs the search guided by the rotation network's prior ("proposed"). Both runs
-    are end to end on the same images; images where either misses the object are left out."""
+def correlate_estimators(set_dir, limit: int | None = None, scorer: str = "sm-at",
+                         weights: tuple[str, str] | None = None) -> str:
+    """Table 7 layout for two rotation estimators of this pipeline, end to end on the same images
+    (images where either misses the object are left out). Without weights: the silhouette search
+    alone ("conventional") vs the search guided by the rotation network's prior ("proposed").
+    With weights (A, B): the prior of PoseNet A (e.g. the baseline variant) vs that of B (e.g. the
+    proposed one), as the paper compares PoseContrast with its network."""
     from dataclasses import replace
     from pathlib import Path
 
     from workers.bench.run import evaluate
     from workers.config import DEFAULT_CONFIG
     from workers.pipeline import Pipeline
+    from workers.stages.pose_net import PoseNetStage
 
-    pipeline = Pipeline(config=replace(DEFAULT_CONFIG, pose_prior=False))
-    conventional = {r["file"]: r for r in evaluate(Path(set_dir), pipeline, limit)["records"]}
-    pipeline.config = replace(DEFAULT_CONFIG, pose_prior=True)
+    if weights is None:
+        pipeline = Pipeline(config=replace(DEFAULT_CONFIG, pose_prior=False))
+        conventional = {r["file"]: r for r in evaluate(Path(set_dir), pipeline, limit)["records"]}
+        pipeline.config = replace(DEFAULT_CONFIG, pose_prior=True)
+        names = ("silhouette search", "with the rotation network's prior")
+    else:
+        pipeline = Pipeline(config=replace(DEFAULT_CONFIG, pose_prior=True))
+        pipeline.pose_net = PoseNetStage(weights[0], device=pipeline.settings.device)
+        conventional = {r["file"]: r for r in evaluate(Path(set_dir), pipeline, limit)["records"]}
+        pipeline.pose_net = PoseNetStage(weights[1], device=pipeline.settings.device)
+        names = tuple(f"the prior of {Path(w).name}" for w in weights)
     proposed = {r["file"]: r for r in evaluate(Path(set_dir), pipeline, limit)["records"]}
     rows, bad, missing = [], 0, 0
     for f, rc in conventional.items():
@@ -60,7 +72,7 @@ def correlate_estimators(set_dir, limit: int | None = None, scorer: str = "sm-at
             continue
         rows.append((cls, rc["rank"][scorer], rp["rank"][scorer]))
     table = correlation_table(rows)
-    lines = [f"conventional: silhouette search; proposed: with the rotation network's prior; ranks under {scorer}",
+    lines = [f"conventional: {names[0]}; proposed: {names[1]}; ranks under {scorer}",
              "", "| pose quality (proposed vs conventional) | images | mean s_corr (Eq. 32) |", "|---|---|---|"]
     for c in QUALITY_CLASSES:
         if c in table:

@@ -9,10 +9,18 @@ import cv2
 import numpy as np
 
 
+def last_run(rows: list[dict]) -> list[dict]:
+    """The records of the newest run: a run started over (not resumed) appends to the same log
+    from step 1 again, and its curve must not be drawn over the old one's."""
+    starts = [i for i in range(1, len(rows)) if rows[i]["step"] <= rows[i - 1]["step"]]
+    return rows[starts[-1]:] if starts else rows
+
+
 def plot_losses(log_path: Path, out_png: Path, keys: list[str] | None = None, smooth: int = 50) -> Path:
     rows = [json.loads(line) for line in Path(log_path).read_text().splitlines() if line.strip()]
     if not rows:
         raise ValueError(f"{log_path} holds no log records")
+    rows = last_run(rows)
     skip = {"step", "lr", "wall_s"}
     keys = keys or [k for k in rows[-1] if k not in skip]
     W, H, pad = 420, 220, 36
