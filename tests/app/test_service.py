@@ -146,21 +146,26 @@ def test_sync_estimate_times_out_to_202_then_returns_200(api, rds, small_pipelin
 
 
 def test_overlay_drawn_from_the_reported_pose(rds, small_pipeline, chair_jpeg):
-    """The worker draws the result a client received: the model lands where the photo's chair is."""
+    """The worker draws the result a client received: drawn on a black photo, the model's pixels
+    agree with the detected object as well as the pipeline said its reported pose does
+    (`silhouette_iou`), and nothing is drawn far from it."""
+    import dataclasses
+
     import cv2
 
     from workers.overlay import overlay_image
 
     data, cad_id = chair_jpeg
     est = small_pipeline.estimate_detailed(data, EstimateOptions(category="chair"))
-    assert est.result.objects[0].cad_id == cad_id
-    plain = est.image.rgb
-    drawn = overlay_image(small_pipeline, data, est.result)
-    changed = np.abs(drawn.astype(int) - plain.astype(int)).sum(axis=2) > 30
-    obj_mask = cv2.resize(est.objects[0].instance.mask.astype(np.uint8), changed.shape[::-1]) > 0
-    inside = changed[obj_mask].mean()
-    outside = changed[~obj_mask].mean()
-    assert inside > 0.6 and outside < 0.05, (inside, outside)
+    obj = est.result.objects[0]
+    assert obj.cad_id == cad_id
+    black = dataclasses.replace(est.image, rgb=np.zeros_like(est.image.rgb))
+    drawn = overlay_image(small_pipeline, data, est.result, image=black).max(axis=2) > 0
+    mask = cv2.resize(est.objects[0].instance.mask.astype(np.uint8), drawn.shape[::-1]) > 0
+    iou = (drawn & mask).sum() / (drawn | mask).sum()
+    assert abs(iou - obj.silhouette_iou) < 0.08, (iou, obj.silhouette_iou)
+    near = cv2.dilate(mask.astype(np.uint8), np.ones((41, 41), np.uint8)) > 0
+    assert drawn[~near].mean() < 0.01  # only the label and the axes may leave the silhouette
 
 
 def test_overlay_errors(api, rds, small_settings, small_pipeline, chair_jpeg):

@@ -113,6 +113,9 @@ def test_rotation_network_stage_on_a_real_render(env):
     assert 0 < prior.mass <= 1 and -180 <= prior.angles[2] < 180
     assert abs(sum(prior.category_probs.values()) - 1) < 1e-4
     assert max(prior.category_probs, key=prior.category_probs.get) == "car"
+    # v2 gets cars to ~10 deg median on the yardstick: this clear side view must be close
+    az_err = abs((prior.angles[0] - 130 + 180) % 360 - 180)
+    assert az_err < 30 and abs(prior.angles[1] - 10) < 20, prior.angles
 
 
 def test_category_fusion_multiplies_the_two_beliefs(small_pipeline):
