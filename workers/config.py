@@ -38,8 +38,8 @@ class PipelineConfig:
     min_inliers: int = 4
     # fused scorer (workers/stages/rerank.py): logistic weights (b, refined IoU, silhouette IoU,
     # log(1 + inliers), s_AT, ncc, colour) fitted by `cadpose bench fit-scorer` on the tuning set
-    fused_weights: tuple[float, ...] = (-13.167, 2.435, 2.963, -0.224, 2.063, 0.6, 9.125)
-    confidence_calibration: tuple[float, float] = (0.8, 1.373)  # confidence = sigmoid(a * logit + c) (Platt)
+    fused_weights: tuple[float, ...] = (-15.519, 1.447, 5.438, 0.073, 1.844, 0.772, 9.946)  # refit for PoseNet v3
+    confidence_calibration: tuple[float, float] = (0.623, 1.322)  # confidence = sigmoid(a * logit + c) (Platt)
     rerank_top: int = 4  # candidates placed and compared by rendering (measured 1-5 and all)
     max_alternatives: int = 3  # pose hypotheses returned besides the answer
     # fit
