@@ -1,7 +1,6 @@
 """Dependencies shared by the routes: settings, the queue, auth and "job or 404"."""
 from __future__ import annotations
 
-from functools import lru_cache
 from typing import Annotated
 
 import redis
@@ -11,21 +10,22 @@ from app.errors import CadposeError, ErrorCode
 from app.queue import JobQueue
 from app.settings import Settings, get_settings
 
+# The settings JobQueue.from_settings reads (plus the URL): one queue per distinct combination.
 _QUEUE_FIELDS = ("redis_url", "job_ttl_s", "image_ttl_s", "max_queue_depth", "overlay_window_s")
-
-
-@lru_cache(maxsize=4)
-def _queue_for(values: tuple) -> JobQueue:
-    s = dict(zip(_QUEUE_FIELDS, values))
-    client = redis.Redis.from_url(s["redis_url"], socket_timeout=5, socket_connect_timeout=2, health_check_interval=10)
-    return JobQueue(client, s["job_ttl_s"], s["image_ttl_s"], s["max_queue_depth"], s["overlay_window_s"])
+_queues: dict[tuple, JobQueue] = {}
 
 
 def queue_of(request: Request) -> JobQueue:
     settings: Settings = request.app.state.settings
     if not settings.redis_url:
         raise CadposeError(ErrorCode.queue_unavailable, "no Redis is configured (REDIS_URL)")
-    return _queue_for(tuple(getattr(settings, f) for f in _QUEUE_FIELDS))
+    key = tuple(getattr(settings, f) for f in _QUEUE_FIELDS)
+    queue = _queues.get(key)
+    if queue is None:  # one connection pool per process and settings, not per request
+        client = redis.Redis.from_url(settings.redis_url, socket_timeout=5, socket_connect_timeout=2,
+                                      health_check_interval=10)
+        queue = _queues[key] = JobQueue.from_settings(client, settings)
+    return queue
 
 
 async def get_queue(request: Request) -> JobQueue:

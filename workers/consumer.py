@@ -118,7 +118,7 @@ class Consumer:
 
     # -- one job -------------------------------------------------------------------------------
     def process(self, entry_id, fields) -> None:
-        raw = fields.get(b"msg") or fields.get("msg")
+        raw = _field(fields, "msg")
         try:
             msg = QueueMessage.model_validate_json(raw)
         except Exception:
@@ -163,7 +163,7 @@ class Consumer:
     def draw_overlay(self, entry_id, fields) -> None:
         """GET /v1/jobs/{id}/overlay.png asked for it: draw the stored result over the kept photo."""
         self.queue.r.xack(OVERLAYS, GROUP, entry_id)
-        job_id = (fields.get(b"job_id") or fields.get("job_id") or b"").decode()
+        job_id = _field(fields, "job_id") or ""
         png = None
         try:
             job = self.queue.get(job_id)
@@ -214,3 +214,9 @@ def run_worker(settings, max_jobs: int | None = None, config: ConsumerConfig = C
             log.warning("Redis error (%s); retrying in 2 s", exc)
             consumer.stopping.wait(2)
     return 0
+
+
+def _field(fields: dict, name: str) -> str | None:
+    """A stream entry's field as text, whether the client decodes responses or not."""
+    value = fields.get(name.encode(), fields.get(name))
+    return value.decode() if isinstance(value, bytes) else value

@@ -14,9 +14,12 @@ def test_last_run_keeps_the_newest_run_only():
 
 
 def test_plot_losses_writes_one_panel_per_loss(tmp_path):
+    """Panels of 420 x 220 px, two per row: step/lr/wall_s are not losses, an odd count is padded."""
     log = tmp_path / "x.log.jsonl"
     log.write_text("\n".join(json.dumps({"step": s, "lr": 1e-3, "wall_s": s, "total": 10 - s / 100,
-                                         "bins": 5 - s / 200}) for s in range(1, 301)))
-    out = plot_losses(log, tmp_path / "x.png", smooth=10)
-    img = cv2.imread(str(out))
-    assert img is not None and img.shape[0] > 0 and img.shape[1] > 0
+                                         "bins": 5 - s / 200, "category": 2 - s / 300}) for s in range(1, 301)))
+    img = cv2.imread(str(plot_losses(log, tmp_path / "all.png", smooth=10)))
+    assert img.shape == (2 * 220, 2 * 420, 3)
+    img = cv2.imread(str(plot_losses(log, tmp_path / "two.png", keys=["total", "bins"], smooth=10)))
+    assert img.shape == (220, 2 * 420, 3)
+    assert (img[:, 420:] < 250).any()  # the second panel is drawn, not padding
