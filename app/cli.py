@@ -230,9 +230,14 @@ def cmd_bench(args) -> int:
         from workers.bench.pose_eval import evaluate_pose, format_pose_table
         from workers.stages.pose_net import PoseNetStage, default_weights
 
+        from cad_store.cache import RenderCache
+
         paths = args.weights or [str(default_weights())]
         stages = {Path(p).stem: PoseNetStage(p, device=_settings().device) for p in paths}
-        print(format_pose_table(evaluate_pose(Path(args.set), stages, limit=args.limit)))
+        cache = RenderCache(_settings().cache_dir)
+        cache.load(_catalog().list())
+        symmetries = {cad_id: m.symmetry for cad_id, m in cache.models.items()}
+        print(format_pose_table(evaluate_pose(Path(args.set), stages, limit=args.limit, symmetries=symmetries)))
     elif args.action == "gpu":
         from workers.bench.gpu_pose import gpu_pose_bench
 

@@ -57,6 +57,9 @@ class PipelineConfig:
     rerank_renders: int = 1  # render budget of each candidate's refinement (1 = placed, not refined; 1 and 40 measured)
     refine_renders: int = 30  # ... of the chosen one's final refinement
     refine_rot_step_deg: float = 6.0  # first rotation step (final refinement: half); halves down to 0.75
+    # rotations each candidate is placed from (its feature view, its model's best silhouette view,
+    # the rotation network's continuous angles); the start whose silhouette fits best is kept
+    place_starts: tuple[str, ...] = ("feature", "silhouette", "network")
 
     def version(self) -> str:
         blob = json.dumps(asdict(self), sort_keys=True)

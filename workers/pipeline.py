@@ -17,7 +17,7 @@ from app.schemas import EstimateOptions, ImageSize, Intrinsics, JobStage, PoseAl
 from app.settings import Settings, get_settings
 from cad_store.cache import ModelViews, RenderCache
 from cad_store.catalog import Catalog
-from cad_store.frames import rotation_to_angles
+from cad_store.frames import rot_z, rotation_to_angles, view_rotation
 from cad_store.render import get_renderer
 from workers.config import DEFAULT_CONFIG, PipelineConfig
 from workers.stages.assemble import assemble_object, round_matrix
@@ -161,7 +161,7 @@ class Pipeline:
             prior = pred if confident else None
             hyps = estimate_rotation(inst.mask, self.cache, cats, self.config, prior)
             if hyps and hyps[0].iou >= self.config.min_silhouette_iou:
-                verified.append((inst, hyps))
+                verified.append((inst, hyps, pred))
         # silhouette agreement alone favours boxy background regions; weigh in the objectness
         verified.sort(key=lambda v: -v[1][0].iou * v[0].score)
         timings["pose"] += _ms(t)
@@ -169,8 +169,8 @@ class Pipeline:
         found: list[ObjectEstimate] = []
         if verified:
             stage(JobStage.retrieve)
-        for inst, hyps in verified[: options.max_objects]:
-            est = self._complete_object(img, inst, hyps, options, K_known, timings, stage)
+        for inst, hyps, pred in verified[: options.max_objects]:
+            est = self._complete_object(img, inst, hyps, pred, options, K_known, timings, stage)
             if est is not None:
                 found.append(est)
                 if K_known is None:  # later objects share the first object's focal length
@@ -256,9 +256,10 @@ class Pipeline:
         likely = [c for c in known if probs[c] >= cfg.detector_category_min][: cfg.max_categories] or known[:1]
         return likely + [c for c in available if c not in vocab]
 
-    def _complete_object(self, img, inst: Instance, hyps, options, K_known, timings, stage) -> ObjectEstimate | None:
-        """Retrieve and fit one verified object (hyps: its rotation hypotheses, best first); stage:
-        the job-stage callback (told `fit` when the chosen candidate is refined)."""
+    def _complete_object(self, img, inst: Instance, hyps, pred, options, K_known, timings, stage) -> ObjectEstimate | None:
+        """Retrieve and fit one verified object (hyps: its rotation hypotheses, best first; pred:
+        the rotation network's ViewPrior or None); stage: the job-stage callback (told `fit` when
+        the chosen candidate is refined)."""
         cfg = self.config
         best_per_cat: dict[str, float] = {}
         for h in hyps:
@@ -284,14 +285,20 @@ class Pipeline:
         placer = Placer(self._renderer, self.cache, cfg, self.ensure_render_model, img, inst, K_known)
         placements: dict[str, Placement] = {}
 
+        network = {} if pred is None else {"network": view_rotation(*pred.angles)}
+
         def place(c: CandidateScore) -> CandidateScore:
-            """c placed at its feature view, or at its model's best silhouette view when features
-            gave nothing."""
+            """c placed from its feature view, its model's best silhouette view or the network's
+            rotation, whichever fits the mask best (the feature view alone can be the object's
+            back: measured on the tuning set, rotation Acc30 66.1 -> 70.0 %)."""
             h = own_hyp.get(c.cad_id)
-            if h is not None and c.inliers == 0:
-                c = replace(c, view=h.view, inplane=h.inplane)
+            starts = dict(network)
+            if h is not None:
+                starts["silhouette"] = rot_z(h.inplane) @ view_rotation(h.azimuth, h.elevation, 0.0)
+                if c.inliers == 0:  # no feature view at all
+                    c = replace(c, view=h.view, inplane=h.inplane)
             t0 = time.perf_counter()
-            placements[c.cad_id] = placer.place(c)
+            placements[c.cad_id] = placer.place(c, starts)
             timings["fit"] += _ms(t0)
             return placements[c.cad_id][0]
 

@@ -132,3 +132,36 @@ def test_contact_sheet(two_sets, tmp_path):
     out = contact_sheet(two_sets[0], tmp_path / "sheet.png", n=N)
     sheet = cv2.imread(str(out))
     assert sheet is not None and sheet.shape[0] > 100 and sheet.shape[1] > 100
+
+
+def test_pose_table_counts_errors_as_the_paper_and_up_to_symmetry(two_sets):
+    """The pose benchmark's metrics on the set's own ground truth: an exact network scores 100 % /
+    0 deg; one that turns every object by 180 deg about its up axis scores 0 % / 180 deg as the
+    paper counts it, and 100 % / 0 deg up to symmetry for a model that looks the same all round."""
+    from types import SimpleNamespace
+
+    from cad_store.symmetry import CONTINUOUS, NO_SYMMETRY, Symmetry
+    from workers.bench.pose_eval import evaluate_pose, format_pose_table
+
+    records = load_test_set(two_sets[0])
+    truth = {tuple(np.round(o["bbox"], 3)): o for r in records for o in r["objects"]}
+
+    class FromTruth:
+        def __init__(self, turn):
+            self.turn = turn
+
+        def predict(self, rgb, bbox):
+            o = truth[tuple(np.round(bbox, 3))]
+            return SimpleNamespace(angles=((o["azimuth"] + self.turn) % 360, o["elevation"], o["inplane"]))
+
+    ids = {o["cad_id"] for o in truth.values()}
+    round_one = sorted(ids)[0]
+    syms = {i: Symmetry(CONTINUOUS) if i == round_one else NO_SYMMETRY for i in ids}
+    res = evaluate_pose(two_sets[0], {"exact": FromTruth(0.0), "turned": FromTruth(180.0)}, symmetries=syms)
+    n_round = sum(o["cad_id"] == round_one for o in truth.values())
+    assert res["exact"]["n"] == len(truth)
+    assert res["exact"]["plain"]["all_samples"] == pytest.approx((1.0, 0.0), abs=1e-6)
+    assert res["turned"]["plain"]["all_samples"] == pytest.approx((0.0, 180.0), abs=1e-6)
+    assert res["turned"]["symmetric"]["all_samples"][0] == pytest.approx(n_round / len(truth))
+    table = format_pose_table(res)
+    assert "up to the model's symmetry" in table and "| turned |" in table

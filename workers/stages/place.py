@@ -38,16 +38,25 @@ class Placer:
         self.crop = CropView.of(img.rgb, inst.mask, inst.bbox, config.refine_size, config.refine_margin)
         self.bbox_orig = to_original(inst.bbox, img)
 
-    def place(self, c: CandidateScore) -> Placement:
-        """Fit candidate c at its view to the box, refine it coarsely (config.rerank_renders; 1 =
-        not at all) and compare its colour render with the photo. Returns c with refined_iou /
-        ncc / colour set, and the fit at that pose."""
+    def place(self, c: CandidateScore, starts: dict[str, np.ndarray] | None = None) -> Placement:
+        """Fit candidate c to the box from its feature view and from each of `starts` (name ->
+        R_virtual; config.place_starts says which are tried), keep the start whose silhouette fits
+        the mask best, refine it coarsely (config.rerank_renders; 1 = not at all) and compare its
+        colour render with the photo. Returns c with start / refined_iou / ncc / colour set, and
+        the fit at that pose."""
         cfg, img = self.config, self.img
         model = self.cache.models[c.cad_id]
         a, e = view_angles(c.view)
-        R_virtual = rot_z(c.inplane) @ view_rotation(a, e, 0.0)
-        fit = fit_pose(model.hull, R_virtual, self.bbox_orig, (img.original_width, img.original_height),
-                       self.K_known, cfg)
+        tried = {"feature": rot_z(c.inplane) @ view_rotation(a, e, 0.0)}
+        tried.update({k: R for k, R in (starts or {}).items() if k in cfg.place_starts})
+        fits = {k: fit_pose(model.hull, R, self.bbox_orig, (img.original_width, img.original_height), self.K_known, cfg)
+                for k, R in tried.items()}
+        name = "feature"
+        if len(fits) > 1:  # a depth-only render each (~3 ms at 112 px) decides the start
+            render, _ = self._crop_renderer(c.cad_id, fits["feature"].K)
+            ious = {k: mask_iou(render(f.T_cam_from_canon, self._crop_K(f.K)), self.crop.target) for k, f in fits.items()}
+            name = max(ious, key=ious.get)
+        fit = fits[name]
         render, K_crop = self._crop_renderer(c.cad_id, fit.K)
         T = fit.T_cam_from_canon
         if cfg.refine and cfg.rerank_renders > 1:
@@ -56,7 +65,8 @@ class Placer:
         rgb, depth = self.renderer.render(c.cad_id, T, K_crop, cfg.refine_size, cfg.refine_size)
         iou = mask_iou(depth > 0, self.crop.target)  # the colour render's depth: no extra render
         ncc, colour = appearance_scores(self.crop.photo, Appearance.of(rgb), self.crop.target, depth > 0)
-        return replace(c, refined_iou=iou, ncc=ncc, colour=colour), replace(fit, T_cam_from_canon=T)
+        return (replace(c, start=name, refined_iou=iou, ncc=ncc, colour=colour),
+                replace(fit, T_cam_from_canon=T))
 
     def polish(self, placement: Placement) -> Placement:
         """The chosen placement refined further (config.refine_renders, finer first steps)."""
@@ -77,7 +87,11 @@ class Placer:
         def render(T_, K_):
             return self.renderer.render(cad_id, T_, K_, S, S, color=False)[1] > 0
 
-        return render, crop_intrinsics(K, self.crop.C @ work_from_original(self.img))
+        return render, self._crop_K(K)
+
+    def _crop_K(self, K: np.ndarray) -> np.ndarray:
+        """The refine crop's intrinsics for original-image intrinsics K."""
+        return crop_intrinsics(K, self.crop.C @ work_from_original(self.img))
 
 
 def facing(T: np.ndarray, sym: Symmetry) -> np.ndarray:

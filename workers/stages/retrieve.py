@@ -75,6 +75,7 @@ class CandidateScore:
     ncc: float = 0.0  # ... gray-level correlation of its colour render with the photo
     colour: float = 0.0  # ... per-pixel chromaticity agreement in (0, 1]
     fused: float = 0.0  # fused scorer: probability that this is the object's model
+    start: str = "feature"  # which rotation its placement started from (config.place_starts)
 
     def score(self, scorer: Scorer) -> float:
         if scorer == Scorer.fused:
