@@ -303,7 +303,7 @@ def cmd_train(args) -> int:
         out = Path(args.out) if args.out else s.data_dir / "train" / "segnet.safetensors"
         path = train_detector(_catalog(), out, s.data_dir / "train" / "sprites", params, sprite_params=sprites,
                               net=SegNetConfig(backbone=args.backbone), resume=not args.no_resume,
-                              backbone_weights=args.backbone_weights)
+                              backbone_weights=args.backbone_weights, init_weights=args.init)
     else:
         from workers.nets.posenet import PoseNetConfig
         from workers.training.train_pose import train_pose
@@ -378,8 +378,9 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--backbone", default="mobilenet_v3_small",
                     choices=["mobilenet_v3_small", "mobilenet_v3_large", "resnet18", "resnet50"])
     tp.add_argument("--variant", default="proposed", choices=["baseline", "vuf", "vuf_gce", "vuf_full", "proposed"])
-    tp.add_argument("--init", help="continue from this PoseNet weights file (same backbone/variant) under a new "
-                                   "schedule; use a new --seed so it sees new crops")
+    for sp, what in ((td, "SegNet weights file (same backbone)"), (tp, "PoseNet weights file (same backbone/variant)")):
+        sp.add_argument("--init", help=f"continue from this {what} under a new schedule; use a new --seed so it "
+                                       "sees new samples")
     for sp, steps, batch in ((td, 4500, 16), (tp, 4000, 32)):
         sp.add_argument("--out", help="weights file (default: under <data dir>/train/)")
         sp.add_argument("--steps", type=int, default=steps)

@@ -113,3 +113,22 @@ def test_decode_drops_a_stray_blob_far_from_the_object():
     sem[1, 2:4, 28:31], sem[0, 2:4, 28:31] = 8.0, -8.0  # a small foreground blob at the far right
     (d,) = decode(sem, center, offset, out_hw=inst.shape)
     assert not d.mask[:, 100:].any() and d.mask[20, 20]
+
+
+def test_warm_start_loads_the_same_kind_and_config_only(tmp_path):
+    """`train --init`: a finished checkpoint continues only into a network of its kind and config."""
+    from workers.nets.weights import SHIPPED_DIR
+    from workers.training.loop import warm_start
+
+    shipped = SHIPPED_DIR / "segnet-v1.safetensors"
+    sd, meta = load_checkpoint(shipped)
+    config = SegNetConfig.from_dict(meta["config"])
+    model = SegNet(config)
+    init = warm_start(model, shipped, "segnet", config)
+    assert all(torch.equal(v, sd[k]) for k, v in model.state_dict().items())
+    assert init["file"] == "segnet-v1.safetensors" and init["steps_done"] == meta.get("steps_done")
+    with pytest.raises(ValueError):
+        warm_start(model, shipped, "posenet", config)
+    other = SegNetConfig.from_dict({**meta["config"], "width": 32})
+    with pytest.raises(ValueError):
+        warm_start(SegNet(other), shipped, "segnet", other)

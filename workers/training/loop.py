@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from workers.nets.weights import save_checkpoint
+from workers.nets.weights import load_checkpoint, save_checkpoint
 
 
 @dataclass(frozen=True)
@@ -31,6 +31,18 @@ class TrainParams:
     ckpt_every: int = 250
     workers: int = 1  # sample-generating processes
     threads: int = 2  # torch threads of the training process
+
+
+def warm_start(model: torch.nn.Module, init_weights: str | Path, kind: str, config) -> dict:
+    """Load a finished checkpoint of the same kind and config into model, to continue from it under
+    a fresh schedule (give the run a new seed so it draws new samples). Returns what the new
+    checkpoint's meta records of it ("init"): the model card's step count is the sum of the chain."""
+    sd, meta = load_checkpoint(init_weights)
+    if meta.get("kind") != kind or type(config).from_dict(meta["config"]) != config:
+        raise ValueError(f"{init_weights} is not a {kind} checkpoint of this config")
+    model.load_state_dict(sd)
+    return {"file": Path(init_weights).name, "steps_done": meta.get("steps_done"),
+            "seed": meta.get("train", {}).get("seed"), "init": meta.get("init")}
 
 
 class SeededSpriteDataset(torch.utils.data.Dataset):

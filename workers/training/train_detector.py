@@ -8,7 +8,7 @@ import torch
 
 from workers.nets.segnet import SegNet, SegNetConfig, load_backbone, segnet_loss
 from workers.nets.segnet_codec import encode
-from workers.training.loop import SeededSpriteDataset, TrainParams, train
+from workers.training.loop import SeededSpriteDataset, TrainParams, train, warm_start
 from workers.training.scenes import SceneParams, make_scene
 from workers.training.sprites import SpriteParams, build_sprite_bank
 
@@ -30,7 +30,8 @@ def _loss(model, batch):
 def train_detector(catalog, out: Path, sprite_dir: Path, params: TrainParams = TrainParams(),
                    scene: SceneParams = SceneParams(), sprite_params: SpriteParams = SpriteParams(),
                    net: SegNetConfig | None = None, resume: bool = True, backbone_weights: str | None = None,
-                   progress: bool = True) -> Path:
+                   init_weights: str | None = None, progress: bool = True) -> Path:
+    """init_weights: a SegNet checkpoint of the same config to continue from (loop.warm_start)."""
     torch.set_num_threads(params.threads)
     torch.manual_seed(params.seed)
     sprites = build_sprite_bank(catalog, sprite_dir, sprite_params, progress=progress)
@@ -39,9 +40,12 @@ def train_detector(catalog, out: Path, sprite_dir: Path, params: TrainParams = T
     model = SegNet(net)
     if backbone_weights:
         load_backbone(model, backbone_weights)
+    init = warm_start(model, init_weights, "segnet", net) if init_weights else None
     ds = SceneDataset(sprites, categories, scene, params.seed, params.steps * params.batch)
     meta = {"kind": "segnet", "config": net.to_dict(), "scene": asdict(scene), "sprites": asdict(sprite_params),
             "catalog_models": len(sprites)}
+    if init is not None:
+        meta["init"] = init
     return train(model, _loss, ds, params, out, meta, resume=resume, progress=progress, desc="train detector",
                  show=("total", "semantic", "center"))
 

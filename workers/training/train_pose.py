@@ -8,8 +8,7 @@ import torch
 
 from workers.nets.pose_losses import PoseLossWeights, pose_loss
 from workers.nets.posenet import PoseNet, PoseNetConfig, load_backbone
-from workers.nets.weights import load_checkpoint
-from workers.training.loop import SeededSpriteDataset, TrainParams, train
+from workers.training.loop import SeededSpriteDataset, TrainParams, train, warm_start
 from workers.training.pose_crops import PoseCropParams, make_pose_crop
 from workers.training.sprites import SpriteParams, build_sprite_bank
 
@@ -41,12 +40,7 @@ def train_pose(catalog, out: Path, sprite_dir: Path, params: TrainParams, net: P
     model = PoseNet(net)
     if backbone_weights:
         load_backbone(model, backbone_weights)
-    init_meta = None
-    if init_weights:
-        sd, init_meta = load_checkpoint(init_weights)
-        if init_meta.get("kind") != "posenet" or PoseNetConfig.from_dict(init_meta["config"]) != net:
-            raise ValueError(f"{init_weights} is not a PoseNet checkpoint of this config ({net.backbone}, {net.variant})")
-        model.load_state_dict(sd)
+    init = warm_start(model, init_weights, "posenet", net) if init_weights else None
     weights = PoseLossWeights.for_variant(net.variant)
 
     def loss(m, batch):
@@ -56,8 +50,7 @@ def train_pose(catalog, out: Path, sprite_dir: Path, params: TrainParams, net: P
     ds = PoseCropDataset(sprites, categories, crop, params.seed, params.steps * params.batch)
     meta = {"kind": "posenet", "config": net.to_dict(), "crop": asdict(crop), "sprites": asdict(sprite_params),
             "loss": asdict(weights), "catalog_models": len(sprites)}
-    if init_meta is not None:  # the model card's step count is the sum of the chain
-        meta["init"] = {"file": Path(init_weights).name, "steps_done": init_meta.get("steps_done"),
-                        "seed": init_meta.get("train", {}).get("seed"), "init": init_meta.get("init")}
+    if init is not None:
+        meta["init"] = init
     return train(model, loss, ds, params, out, meta, resume=resume, progress=progress, desc=f"train pose ({net.variant})",
                  show=("total", "bins", "category"))
