@@ -60,6 +60,7 @@ class PipelineConfig:
     # rotations each candidate is placed from (its feature view, its model's best silhouette view,
     # the rotation network's continuous angles); the start whose silhouette fits best is kept
     place_starts: tuple[str, ...] = ("feature", "silhouette", "network")
+    place_network_weight: float = 0.05  # ... scored by IoU minus this per 30 deg away from the network's rotation
 
     def version(self) -> str:
         blob = json.dumps(asdict(self), sort_keys=True)

@@ -290,7 +290,7 @@ class Pipeline:
         def place(c: CandidateScore) -> CandidateScore:
             """c placed from its feature view, its model's best silhouette view or the network's
             rotation, whichever fits the mask best (the feature view alone can be the object's
-            back: measured on the tuning set, rotation Acc30 66.1 -> 70.0 %)."""
+            back; docs/BENCHMARKS.md "Placement starts")."""
             h = own_hyp.get(c.cad_id)
             starts = dict(network)
             if h is not None:

@@ -55,3 +55,14 @@ def test_a_start_left_out_of_the_config_is_not_tried(placed_scene):
     _, placer, back = placed_scene
     c, _ = placer(replace(DEFAULT_CONFIG, place_starts=("feature",))).place(back, {"network": view_rotation(131, 12, -5)})
     assert c.start == "feature"
+
+
+def test_the_network_weight_trades_fit_for_agreement_with_the_network(placed_scene):
+    """Scored by IoU less place_network_weight per 30 deg from the network's rotation: with no
+    weight the true feature view wins over a network 25 deg off; a heavy weight picks the network."""
+    scene, placer, _ = placed_scene
+    true_view = CandidateScore(placed_scene[2].cad_id, "car", "sedan", view_of(130, 10), -6.0, 12, 0.5, 6.0, None)
+    network = {"network": view_rotation(155, 10, -6)}
+    c0, _ = placer(replace(DEFAULT_CONFIG, place_network_weight=0.0)).place(true_view, network)
+    c1, _ = placer(replace(DEFAULT_CONFIG, place_network_weight=1.0)).place(true_view, network)
+    assert c0.start == "feature" and c1.start == "network"

@@ -16,7 +16,7 @@ from cad_store.bins import view_angles
 from cad_store.cache import RenderCache
 from cad_store.frames import make_transform, rot_z, rotation_between, view_rotation
 from cad_store.render import Renderer
-from cad_store.symmetry import Symmetry, canonical_equivalent
+from cad_store.symmetry import Symmetry, canonical_equivalent, symmetric_geodesic_deg
 from workers.config import PipelineConfig
 from workers.stages.decode import DecodedImage
 from workers.stages.fit import FitResult, fit_pose
@@ -54,8 +54,12 @@ class Placer:
         name = "feature"
         if len(fits) > 1:  # a depth-only render each (~3 ms at 112 px) decides the start
             render, _ = self._crop_renderer(c.cad_id, fits["feature"].K)
-            ious = {k: mask_iou(render(f.T_cam_from_canon, self._crop_K(f.K)), self.crop.target) for k, f in fits.items()}
-            name = max(ious, key=ious.get)
+            score = {k: mask_iou(render(f.T_cam_from_canon, self._crop_K(f.K)), self.crop.target) for k, f in fits.items()}
+            if "network" in tried and cfg.place_network_weight:  # IoU less a cost per 30 deg away from the network
+                for k in score:
+                    d = symmetric_geodesic_deg(tried[k], tried["network"], model.symmetry)
+                    score[k] -= cfg.place_network_weight * d / 30.0
+            name = max(score, key=score.get)
         fit = fits[name]
         render, K_crop = self._crop_renderer(c.cad_id, fit.K)
         T = fit.T_cam_from_canon
