@@ -22,7 +22,7 @@ from workers.nets.weights import SHIPPED_DIR, load_network
 
 
 def default_weights() -> Path:
-    return SHIPPED_DIR / "posenet-v3.safetensors"
+    return SHIPPED_DIR / "posenet-v4.safetensors"
 
 
 @dataclass(frozen=True)
