@@ -53,8 +53,11 @@ def test_the_start_that_fits_the_mask_best_is_kept(placed_scene):
 
 def test_a_start_left_out_of_the_config_is_not_tried(placed_scene):
     _, placer, back = placed_scene
-    c, _ = placer(replace(DEFAULT_CONFIG, place_starts=("feature",))).place(back, {"network": view_rotation(131, 12, -5)})
+    network = {"network": view_rotation(131, 12, -5)}
+    c, _ = placer(replace(DEFAULT_CONFIG, place_starts=("feature",))).place(back, network)
     assert c.start == "feature"
+    c, fit = placer(replace(DEFAULT_CONFIG, place_starts=("network",))).place(back, network)
+    assert c.start == "network" and c.refined_iou > 0.8
 
 
 def test_the_network_weight_trades_fit_for_agreement_with_the_network(placed_scene):

@@ -41,19 +41,22 @@ class Placer:
     def place(self, c: CandidateScore, starts: dict[str, np.ndarray] | None = None) -> Placement:
         """Fit candidate c to the box from its feature view and from each of `starts` (name ->
         R_virtual; config.place_starts says which are tried), keep the start whose silhouette fits
-        the mask best, refine it coarsely (config.rerank_renders; 1 = not at all) and compare its
-        colour render with the photo. Returns c with start / refined_iou / ncc / colour set, and
+        the mask best (less config.place_network_weight per 30 deg from the "network" start),
+        refine it coarsely (config.rerank_renders; 1 = not at all) and compare its colour render
+        with the photo. Returns c with start / refined_iou / ncc / colour set, and
         the fit at that pose."""
         cfg, img = self.config, self.img
         model = self.cache.models[c.cad_id]
         a, e = view_angles(c.view)
-        tried = {"feature": rot_z(c.inplane) @ view_rotation(a, e, 0.0)}
+        tried = {"feature": rot_z(c.inplane) @ view_rotation(a, e, 0.0)}  # first: it wins ties
         tried.update({k: R for k, R in (starts or {}).items() if k in cfg.place_starts})
+        if "feature" not in cfg.place_starts and len(tried) > 1:
+            del tried["feature"]
         fits = {k: fit_pose(model.hull, R, self.bbox_orig, (img.original_width, img.original_height), self.K_known, cfg)
                 for k, R in tried.items()}
-        name = "feature"
+        name = next(iter(fits))
         if len(fits) > 1:  # a depth-only render each (~3 ms at 112 px) decides the start
-            render, _ = self._crop_renderer(c.cad_id, fits["feature"].K)
+            render, _ = self._crop_renderer(c.cad_id, fits[name].K)
             score = {k: mask_iou(render(f.T_cam_from_canon, self._crop_K(f.K)), self.crop.target) for k, f in fits.items()}
             if "network" in tried and cfg.place_network_weight:  # IoU less a cost per 30 deg away from the network
                 for k in score:
