@@ -17,7 +17,7 @@ from app.schemas import EstimateOptions, ImageSize, Intrinsics, JobStage, PoseAl
 from app.settings import Settings, get_settings
 from cad_store.cache import ModelViews, RenderCache
 from cad_store.catalog import Catalog
-from cad_store.frames import rot_z, rotation_to_angles, view_rotation
+from cad_store.frames import rotation_to_angles, view_rotation
 from cad_store.render import get_renderer
 from workers.config import DEFAULT_CONFIG, PipelineConfig
 from workers.stages.assemble import assemble_object, round_matrix
@@ -161,7 +161,7 @@ class Pipeline:
             prior = pred if confident else None
             hyps = estimate_rotation(inst.mask, self.cache, cats, self.config, prior)
             if hyps and hyps[0].iou >= self.config.min_silhouette_iou:
-                verified.append((inst, hyps, pred))
+                verified.append((inst, hyps, pred))  # even an unsure network's rotation is a start (measured)
         # silhouette agreement alone favours boxy background regions; weigh in the objectness
         verified.sort(key=lambda v: -v[1][0].iou * v[0].score)
         timings["pose"] += _ms(t)
@@ -294,7 +294,7 @@ class Pipeline:
             h = own_hyp.get(c.cad_id)
             starts = dict(network)
             if h is not None:
-                starts["silhouette"] = rot_z(h.inplane) @ view_rotation(h.azimuth, h.elevation, 0.0)
+                starts["silhouette"] = view_rotation(h.azimuth, h.elevation, h.inplane)
                 if c.inliers == 0:  # no feature view at all
                     c = replace(c, view=h.view, inplane=h.inplane)
             t0 = time.perf_counter()

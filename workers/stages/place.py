@@ -14,7 +14,7 @@ import numpy as np
 
 from cad_store.bins import view_angles
 from cad_store.cache import RenderCache
-from cad_store.frames import make_transform, rot_z, rotation_between, view_rotation
+from cad_store.frames import make_transform, rotation_between, view_rotation
 from cad_store.render import Renderer
 from cad_store.symmetry import Symmetry, canonical_equivalent, symmetric_geodesic_deg
 from workers.config import PipelineConfig
@@ -48,7 +48,7 @@ class Placer:
         cfg, img = self.config, self.img
         model = self.cache.models[c.cad_id]
         a, e = view_angles(c.view)
-        tried = {"feature": rot_z(c.inplane) @ view_rotation(a, e, 0.0)}  # first: it wins ties
+        tried = {"feature": view_rotation(a, e, c.inplane)}  # first: it wins ties
         tried.update({k: R for k, R in (starts or {}).items() if k in cfg.place_starts})
         if "feature" not in cfg.place_starts and len(tried) > 1:
             del tried["feature"]
