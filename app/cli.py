@@ -234,6 +234,11 @@ def cmd_bench(args) -> int:
 
         paths = args.weights or [str(default_weights())]
         stages = {Path(p).stem: PoseNetStage(p, device=_settings().device) for p in paths}
+        if args.mirror:  # each network also with the test-time mirror average, one row more each
+            from functools import partial
+            from types import SimpleNamespace
+
+            stages |= {f"{k}+mirror": SimpleNamespace(predict=partial(v.predict, mirror=True)) for k, v in stages.items()}
         cache = RenderCache(_settings().cache_dir)
         cache.load(_catalog().list())
         symmetries = {cad_id: m.symmetry for cad_id, m in cache.models.items()}
@@ -256,7 +261,7 @@ def cmd_bench(args) -> int:
         ensure_ready()
         from workers.config import parse_overrides
 
-        print(run_fit_scorer(Path(args.set), limit=args.limit, from_rows=args.rows, top=args.top,
+        print(run_fit_scorer([Path(d) for d in args.set], limit=args.limit, from_rows=args.rows, top=args.top,
                              rerank_renders=args.rerank_renders, overrides=parse_overrides(args.config)))
     elif args.action == "correlate":
         from workers.bench.correlation import correlate_estimators
@@ -398,6 +403,7 @@ def build_parser() -> argparse.ArgumentParser:
     ep.add_argument("--set", default="out/bench/default")
     ep.add_argument("--weights", nargs="*", help="PoseNet weights files, one table row each (default: shipped)")
     ep.add_argument("--limit", type=int)
+    ep.add_argument("--mirror", action="store_true", help="also each network with the crop's mirror image averaged in")
     ep.set_defaults(func=cmd_bench, action="pose")
 
     b = sub.add_parser("bench", help="the yardstick")
@@ -433,8 +439,8 @@ def build_parser() -> argparse.ArgumentParser:
     br.add_argument("--no-prior", action="store_true", help="full rotation search even with the rotation network")
     br.add_argument("--config", nargs="*", default=[], metavar="FIELD=JSON",
                     help="PipelineConfig overrides for ablations, e.g. refine=false rerank_top=2")
-    bfs = bsub.add_parser("fit-scorer", help="fit the fused scorer's weights on a tuning set (render it with --seed 1)")
-    bfs.add_argument("--set", default="out/bench/tune")
+    bfs = bsub.add_parser("fit-scorer", help="fit the fused scorer's weights on tuning sets (render them with --seed 1, 2)")
+    bfs.add_argument("--set", nargs="+", default=["out/bench/tune", "out/bench/tune2"], help="tuning sets, pooled")
     bfs.add_argument("--limit", type=int)
     bfs.add_argument("--rows", action="store_true", help="refit from the rows a previous run saved next to the set")
     bfs.add_argument("--top", type=int, default=4, help="rerank_top the confidence is calibrated for")

@@ -24,6 +24,7 @@ class PipelineConfig:
     # rotation network prior (workers/stages/pose_net.py)
     pose_net: bool = True  # run the rotation network when its weights are present (category + view prior)
     pose_prior: bool = True  # ... and search only its top bins when it is confident
+    pose_net_mirror: bool = False  # average the network over the crop and its mirror image (posenet.mirror_average)
     prior_top_bins: int = 4  # (azimuth, elevation) bins taken from the network ...
     prior_radius: int = 1  # ... each with its neighbours within this many bins
     prior_min_mass: float = 0.2  # top bins holding less probability than this: full search (0.5 / 0.2 / 0.0 measured)
@@ -36,10 +37,11 @@ class PipelineConfig:
     ransac_threshold_frac: float = 0.033  # of the crop side: 20 px at DELF's ~600 px
     ransac_iters: int = 500
     min_inliers: int = 4
-    # fused scorer (workers/stages/rerank.py): logistic weights (b, refined IoU, silhouette IoU,
-    # log(1 + inliers), s_AT, ncc, colour) fitted by `cadpose bench fit-scorer` on the tuning set
-    fused_weights: tuple[float, ...] = (-15.519, 1.447, 5.438, 0.073, 1.844, 0.772, 9.946)  # refit for PoseNet v3
-    confidence_calibration: tuple[float, float] = (0.623, 1.322)  # confidence = sigmoid(a * logit + c) (Platt)
+    # fused scorer (workers/stages/rerank.py): conditional-logit weights of (refined IoU, silhouette
+    # IoU, log(1 + inliers), s_AT, ncc, colour, lab, hog, hist), fitted by `cadpose bench fit-scorer`
+    # on the tuning sets (seeds 1 and 2)
+    fused_weights: tuple[float, ...] = (3.741, 7.805, 1.237, 3.244, 2.202, 6.863, 11.236, 4.735, 3.505)
+    confidence_calibration: tuple[float, float, float] = (0.296, 2.864, -6.883)  # sigmoid(a z + b log share + c)
     rerank_top: int = 4  # candidates placed and compared by rendering (measured 1-5 and all)
     max_alternatives: int = 3  # pose hypotheses returned besides the answer
     # fit

@@ -153,8 +153,8 @@ class Pipeline:
         t = time.perf_counter()
         verified = []
         for inst in instances:
-            pred = self.pose_net.predict(img.rgb, inst.bbox, self.config.prior_top_bins,
-                                         self.config.prior_radius) if self.pose_net else None
+            pred = self.pose_net.predict(img.rgb, inst.bbox, self.config.prior_top_bins, self.config.prior_radius,
+                                         mirror=self.config.pose_net_mirror) if self.pose_net else None
             inst = self._fuse_categories(inst, pred)
             cats = categories if options.category else self._detected_categories(inst, categories)
             confident = pred is not None and self.config.pose_prior and pred.mass >= self.config.prior_min_mass
@@ -316,13 +316,15 @@ class Pipeline:
         chosen = placements.pop(best.cad_id)
         alternatives = list(placements.values())
         w = cfg.fused_weights
-        confidence = probability(chosen[0], w, cfg.confidence_calibration)  # calibrated on unpolished placements
+        # calibrated on unpolished placements; the fused ranking knows the answer's share among the placed
+        fused = {c.cad_id: c.fused for c in rankings.get(Scorer.fused, [])}
+        confidence = fused.get(best.cad_id, probability(chosen[0], w, cfg.confidence_calibration))
         stage(JobStage.fit)
         t0 = time.perf_counter()
         placed, fit = placer.polish(chosen)
         timings["fit"] += _ms(t0)
         best = replace(best, view=placed.view, inplane=placed.inplane, refined_iou=placed.refined_iou,
-                       ncc=placed.ncc, colour=placed.colour)
+                       ncc=placed.ncc, colour=placed.colour, lab=placed.lab, hog=placed.hog, hist=placed.hist)
         fit = replace(fit, T_cam_from_canon=facing(fit.T_cam_from_canon, model.symmetry))
         alternatives = [(c, replace(f, T_cam_from_canon=facing(f.T_cam_from_canon, self.cache.models[c.cad_id].symmetry)))
                         for c, f in sorted(alternatives, key=lambda a: -logit(a[0], w))]
@@ -348,8 +350,9 @@ class Pipeline:
         mask_orig = cv2.resize(o.instance.mask.astype(np.uint8), (img.original_width, img.original_height),
                                interpolation=cv2.INTER_NEAREST) > 0
         w, cal = self.config.fused_weights, self.config.confidence_calibration
+        fused = {c.cad_id: c.fused for c in o.rankings.get(Scorer.fused, [])}  # each with its share
         alternatives = [
-            PoseAlternative(cad_id=c.cad_id, name=c.name, score=round(probability(c, w, cal), 4),
+            PoseAlternative(cad_id=c.cad_id, name=c.name, score=round(fused.get(c.cad_id, probability(c, w, cal)), 4),
                             silhouette_iou=round(float(c.refined_iou), 4),
                             pose=round_matrix(f.T_cam_from_canon @ self.cache.models[c.cad_id].T_canon_from_model),
                             rotation=Rotation(**dict(zip(("azimuth", "elevation", "inplane"), (

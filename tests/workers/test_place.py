@@ -30,8 +30,12 @@ def placed_scene(small_settings):
     mask = cv2.resize(scene.mask.astype(np.uint8), (img.width, img.height), interpolation=cv2.INTER_NEAREST) > 0
     inst = Instance(mask_bbox(mask), mask, 1.0, "car")
 
+    def ensure(cad_id):
+        if not get_renderer().has_model(cad_id):
+            get_renderer().add_model(cad_id, catalog.load_prepared(catalog.get(cad_id)).parts)
+
     def placer(config=DEFAULT_CONFIG):
-        return Placer(get_renderer(), cache, config, lambda _id: None, img, inst, scene.K)
+        return Placer(get_renderer(), cache, config, ensure, img, inst, scene.K)
 
     # the feature view that matched is the car's other side (azimuth + 180: a mirrored silhouette
     # of about the same outline), the network's rotation is the true one
@@ -69,3 +73,19 @@ def test_the_network_weight_trades_fit_for_agreement_with_the_network(placed_sce
     c0, _ = placer(replace(DEFAULT_CONFIG, place_network_weight=0.0)).place(true_view, network)
     c1, _ = placer(replace(DEFAULT_CONFIG, place_network_weight=1.0)).place(true_view, network)
     assert c0.start == "feature" and c1.start == "network"
+
+
+def test_the_true_model_looks_more_like_the_photo_than_a_near_twin(placed_scene):
+    """The appearance scores of the fused scorer on a real render: the sedan placed at its true view
+    against another car of the kit (the van) placed at the same view, both from the same photo."""
+    from workers.stages.rerank import logit
+
+    scene, placer, _ = placed_scene
+    cache = placer().cache
+    van_id = next(i for i, m in cache.models.items() if m.name == "car-kit/van")
+    sedan = CandidateScore(placed_scene[2].cad_id, "car", "sedan", view_of(130, 10), -6.0, 12, 0.5, 6.0, None)
+    van = replace(sedan, cad_id=van_id, name="van")
+    s, _ = placer().place(sedan)
+    v, _ = placer().place(van)
+    assert s.lab > v.lab and s.hist > v.hist and s.hog > 0.5
+    assert logit(s, DEFAULT_CONFIG.fused_weights) > logit(v, DEFAULT_CONFIG.fused_weights)

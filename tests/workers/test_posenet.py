@@ -13,7 +13,7 @@ from workers.nets.pose_losses import (PoseLossWeights, expected_quaternion_loss,
                                       pose_loss, pose_nce, quaternion_loss, quaternion_loss_from_output,
                                       view_rotation_t)
 from workers.nets.posenet import (CBAM, CGF, GCE, VARIANTS, VUF, BinPredictor, PoseNet, PoseNetConfig, bins_to_angles,
-                                  decode_angles, encode_angles, load_backbone, top_bins, vuf_uncertainty, vuf_weight)
+                                  decode_angles, encode_angles, load_backbone, mirror_average, top_bins, vuf_uncertainty, vuf_weight)
 
 
 
@@ -189,6 +189,28 @@ def test_top_bins_hand_values():
     assert b[0].tolist() == [[3, 5], [3, 6], [20, 5]]
     assert p[0].tolist() == pytest.approx([0.30, 0.20, 0.18], abs=1e-6)
     assert cbins.view_index(*b[0, 0].tolist()) == 3 * 12 + 5
+
+
+def test_mirror_is_the_view_from_minus_azimuth_and_minus_inplane():
+    """Why mirror_average maps (a, e, i) -> (-a, e, -i): an image mirrored left-right is the
+    camera's x flipped; for a model symmetric about canonical x = 0 that is R(-a, e, -i)."""
+    Mx = np.diag([-1.0, 1.0, 1.0])
+    for a, e, i in ((34.5, 20.0, 8.0), (200.0, -10.0, -25.0), (95.0, 60.0, 170.0)):
+        assert Mx @ frames.view_rotation(a, e, i) @ Mx == pytest.approx(frames.view_rotation(-a, e, -i), abs=1e-9)
+
+
+def test_mirror_average_hand_values():
+    # the crop sees a = 34.5 (bin 2, offset 0.3), e = 15 (bin 7, 0.0), i = 8 (label 188: bin 12, 0.5333);
+    # its mirror image sees a = -34.5 = 325.5 (bin 21, 0.7), e = 15, i = -8 (label 172: bin 11, 0.4667)
+    out = _fake_out((2, 7, 12), (0.3, 0.0, 8.0 / 15.0))
+    mir = _fake_out((21, 7, 11), (0.7, 0.0, 7.0 / 15.0))
+    avg = mirror_average(out, mir)
+    assert decode_angles(avg)[0].tolist() == pytest.approx([34.5, 15.0, 8.0])
+    # disagreeing halves: the crop says bin 2, the mirror bin 21 -> bin 2 twice, 50 / 50 with bin 5
+    mir2 = _fake_out((18, 7, 11), (0.5, 0.0, 0.5))
+    p = mirror_average(out, mir2)["azimuth_logits"].softmax(-1)[0]
+    assert p[2].item() == pytest.approx(0.5) and p[5].item() == pytest.approx(0.5)
+    assert mirror_average(out, mir2)["azimuth_offset"][0, 5].item() == pytest.approx((0.3 + 0.5) / 2)
 
 
 # ---------------------------------------------------------------- modules

@@ -107,7 +107,7 @@ def test_appearance_scores_hand_values():
     from workers.stages.refine import Appearance, appearance_scores
 
     def scores(photo, render, t, r):
-        return appearance_scores(Appearance.of(photo), Appearance.of(render), t, r)
+        return appearance_scores(Appearance.of(photo), Appearance.of(render), t, r)[:2]
 
     m = np.zeros((20, 20), bool)
     m[5:15, 5:15] = True
@@ -143,3 +143,31 @@ def test_crop_view_samples_the_photo_where_the_crop_frame_says():
     # the box fills the middle 1/1.5 of the crop in both the mask and the photo
     assert cv.target.sum() == pytest.approx((64 / 1.5) ** 2, rel=0.06)
     assert np.abs((cv.rgb[..., 0] > 127) ^ cv.target).sum() < 64 * 4
+
+
+def test_lab_hog_hist_hand_values():
+    from workers.stages.refine import Appearance, appearance_scores
+
+    def scores(photo, render, m):
+        return appearance_scores(Appearance.of(photo), Appearance.of(render), m, m)
+
+    m = np.zeros((28, 28), bool)
+    m[2:26, 2:26] = True
+    flat = lambda rgb: np.broadcast_to(np.array(rgb, np.uint8), (28, 28, 3)).copy()
+    # two neutral grays: Lab a = b = 128 in both (brightness left out) -> lab 1; same hue bin -> hist 1
+    s = scores(flat((128, 128, 128)), flat((60, 60, 60)), m)
+    assert s.lab == pytest.approx(1.0) and s.hist == pytest.approx(1.0)
+    # red against gray: |(a, b)| far apart -> lab ~ 0; no hue / saturation bin shared -> hist 0
+    s = scores(flat((200, 30, 30)), flat((128, 128, 128)), m)
+    assert s.lab < 0.01 and s.hist == 0.0
+    # half the pixels red, half green, against all red: the histograms share one half
+    half = flat((200, 30, 30))
+    half[:, 14:] = (30, 200, 30)
+    assert scores(half, flat((200, 30, 30)), m).hist == pytest.approx(0.5)
+    # stripes: the same stripes at another contrast -> hog 1; turned by 90 deg -> orthogonal bins, hog 0
+    vert = flat((40, 40, 40))
+    vert[:, ::4] = (220, 220, 220)
+    vert[:, 1::4] = (220, 220, 220)
+    dim = (vert.astype(int) // 2 + 20).astype(np.uint8)
+    assert scores(vert, dim, m).hog == pytest.approx(1.0, abs=1e-6)
+    assert scores(vert, vert.transpose(1, 0, 2).copy(), m).hog == pytest.approx(0.0, abs=1e-6)

@@ -1,6 +1,7 @@
 """The fused scorer's ranking procedure (weights by hand; the placing is a recorded function)."""
 import math
 
+import numpy as np
 import pytest
 
 from workers.stages.rerank import feature_vector, logit, rerank
@@ -11,18 +12,28 @@ def _cand(cad_id, sil, inliers, s_at):
     return CandidateScore(cad_id, "chair", cad_id, 0, 0.0, inliers, s_at, s_at * inliers, None, sil_iou=sil)
 
 
-W = (-5.0, 4.0, 1.0, 0.5, 0.0, 2.0, 0.0)  # b, refined, sil, log inliers, s_at, ncc, colour
+W = (4.0, 1.0, 0.5, 0.0, 2.0, 0.0, 0.0, 0.0, 0.0)  # refined, sil, log inliers, s_at, ncc, colour, lab, hog, hist
 
 
 def test_logit_hand_value():
     c = _cand("a", 0.8, 9, 0.5)
-    # unplaced: refined <- sil = 0.8: -5 + 4 * 0.8 + 0.8 + 0.5 * log(10) = -1 + 0.5 log 10
-    assert logit(c, W, placed=False) == pytest.approx(-1.0 + 0.5 * math.log(10))
+    # unplaced: refined <- sil = 0.8: 4 * 0.8 + 0.8 + 0.5 * log(10) = 4 + 0.5 log 10
+    assert logit(c, W, placed=False) == pytest.approx(4.0 + 0.5 * math.log(10))
     from dataclasses import replace
 
-    p = replace(c, refined_iou=0.9, ncc=0.5)
-    assert logit(p, W) == pytest.approx(-5 + 3.6 + 0.8 + 0.5 * math.log(10) + 1.0)
-    assert list(feature_vector(p)) == pytest.approx([0.9, 0.8, math.log(10), 0.5, 0.5, 0.0])
+    p = replace(c, refined_iou=0.9, ncc=0.5, lab=0.7, hog=0.6, hist=0.3)
+    assert logit(p, W) == pytest.approx(3.6 + 0.8 + 0.5 * math.log(10) + 1.0)
+    assert list(feature_vector(p)) == pytest.approx([0.9, 0.8, math.log(10), 0.5, 0.5, 0.0, 0.7, 0.6, 0.3])
+    assert list(feature_vector(p, placed=False))[4:] == [0.0] * 5  # no appearance before placing
+
+
+def test_shares_and_calibration_hand_values():
+    from workers.stages.rerank import calibrated, log_shares
+
+    q = log_shares([1.0, 0.0])  # softmax (e / (e + 1), 1 / (e + 1))
+    assert np.exp(q) == pytest.approx([math.e / (math.e + 1), 1 / (math.e + 1)])
+    # sigmoid(a z + b log q + c) with a = 1, b = 2, c = -1, z = 1, q = 1/2: sigmoid(-2 log 2) = 1/5
+    assert calibrated(1.0, math.log(0.5), (1.0, 2.0, -1.0)) == pytest.approx(0.2)
 
 
 def test_rerank_places_the_top_candidates_and_lets_rendering_decide():
@@ -36,7 +47,7 @@ def test_rerank_places_the_top_candidates_and_lets_rendering_decide():
         calls.append(c.cad_id)
         return replace(c, refined_iou=refined[c.cad_id], ncc=0.2)
 
-    ranked = rerank(cands, place, W, top=2)
+    ranked = rerank(cands, place, W, top=2, calibration=(1.0, 1.0, -5.0))
     assert calls == ["a", "b"]  # the two best by the cheap score, nothing else rendered
     assert [c.cad_id for c in ranked] == ["b", "a", "c", "d"]  # b's render wins; c, d stay below
     assert ranked[0].fused > ranked[1].fused >= ranked[2].fused >= ranked[3].fused

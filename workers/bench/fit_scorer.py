@@ -2,10 +2,12 @@
 
 Every image of the set (render it with another seed than the yardstick's) is run end to end with
 every candidate placed and refined, so each candidate of the retrieved categories has all the
-features of workers/stages/rerank.py. A logistic regression (Newton / IRLS, small L2) predicts
-"this candidate is the object's model"; its weights go into PipelineConfig.fused_weights. A
-second, one-dimensional logistic (Platt scaling) maps the chosen candidate's logit to the
-probability that the answer is right: PipelineConfig.confidence_calibration. The report also
+features of workers/stages/rerank.py. A conditional logit (softmax over each image's candidates,
+Newton, small L2) is fitted to pick the image's true model; its weights go into
+PipelineConfig.fused_weights. A second logistic (Platt scaling) maps the chosen candidate's logit
+and its softmax share among the placed candidates to the probability that the answer is right:
+PipelineConfig.confidence_calibration. Rows from several tuning sets can be pooled (`--rows`
+with more than one set). The report also
 simulates rerank_top = 1..5 (how many candidates the worker places) on the same rows, so the
 cost / accuracy trade-off is measured, not guessed. The rows are saved next to the set
 (fit-scorer-rows.json); `--rows` refits from them without running the pipeline again.
@@ -21,7 +23,7 @@ import numpy as np
 from app.schemas import EstimateOptions, Intrinsics, Scorer
 from workers.bench.make import load_test_set
 from workers.config import DEFAULT_CONFIG
-from workers.stages.rerank import FEATURES, feature_vector, logit, probability, rerank
+from workers.stages.rerank import FEATURES, calibrated, feature_vector, log_shares, logit, rerank
 from workers.stages.retrieve import CandidateScore
 
 ROWS_FILE = "fit-scorer-rows.json"
@@ -48,15 +50,15 @@ def collect(set_dir: Path, pipeline, limit: int | None = None) -> list[dict]:
 
 
 # what a row keeps of a candidate: the inputs of rerank.feature_vector, unplaced and placed
-ROW_FIELDS = ("cad_id", "inliers", "s_at", "rank_at", "sil_iou", "refined_iou", "ncc", "colour")
-_PLACED = ("refined_iou", "ncc", "colour")
+ROW_FIELDS = ("cad_id", "inliers", "s_at", "rank_at", "sil_iou", "refined_iou", "ncc", "colour", "lab", "hog", "hist")
+_PLACED = ("refined_iou", "ncc", "colour", "lab", "hog", "hist")
 
 
 def _candidates(im: dict) -> tuple[list[CandidateScore], dict]:
     """A row's candidates as the worker holds them before placing, and what placing gives each."""
     unplaced = [CandidateScore(c["cad_id"], "", c["cad_id"], 0, 0.0, c["inliers"], c["s_at"], c["rank_at"], None,
                                sil_iou=c["sil_iou"]) for c in im["candidates"]]
-    placed = {c["cad_id"]: {k: c[k] for k in _PLACED} for c in im["candidates"]}
+    placed = {c["cad_id"]: {k: c.get(k, 0.0) for k in _PLACED} for c in im["candidates"]}
     return unplaced, placed
 
 
@@ -76,31 +78,71 @@ def fit_logistic(X: np.ndarray, y: np.ndarray, l2: float = 1e-2, iters: int = 50
     return w
 
 
-def choose(im: dict, w, top: int) -> tuple[CandidateScore, float]:
+def fit_conditional_logit(groups: list[tuple[np.ndarray, np.ndarray]], l2: float = 1e-2,
+                          iters: int = 100) -> np.ndarray:
+    """Newton for p(j | group) = softmax_j(X w) over each group's rows X (n_j, d), y (n_j,) 1 at
+    the true row(s); groups without one carry no information and are skipped. Maximises the
+    log-likelihood of the true row less l2 / 2 |w|^2."""
+    groups = [(X, y) for X, y in groups if y.any()]
+    d = groups[0][0].shape[1]
+    w = np.zeros(d)
+    for _ in range(iters):
+        g, H = l2 * w, l2 * np.eye(d)
+        for X, y in groups:
+            p = np.exp(log_shares(X @ w))
+            m = p @ X
+            g += m - y @ X / y.sum()
+            H += (X * p[:, None]).T @ X - np.outer(m, m)
+        step = np.linalg.solve(H, g)
+        w -= step
+        if np.abs(step).max() < 1e-9:
+            break
+    return w
+
+
+def choose(im: dict, w, top: int) -> tuple[CandidateScore, float, float]:
     """The worker's procedure (rerank: the `top` best by the cheap logit placed, the best placed
-    one by the full logit) on a row -> (chosen candidate, its logit)."""
+    one by the full logit) on a row -> (chosen candidate, its logit, its log share among the placed)."""
     unplaced, placed = _candidates(im)
-    best = rerank(unplaced, lambda c: replace(c, **placed[c.cad_id]), w, top)[0]
-    return best, logit(best, w)
+    ranked = rerank(unplaced, lambda c: replace(c, **placed[c.cad_id]), w, top)
+    z = np.array([logit(c, w) for c in ranked[:top]])
+    return ranked[0], float(z[0]), float(log_shares(z)[0])
 
 
 def top1(images: list[dict], w, top: int) -> float:
     return float(np.mean([choose(im, np.asarray(w, float), top)[0].cad_id == im["truth"] for im in images]))
 
 
-def fit(images: list[dict], top: int) -> tuple[np.ndarray, np.ndarray]:
-    """-> (fused weights (b, w...), confidence calibration (a, c): p = sigmoid(a * logit + c))."""
-    X, y = [], []
+def groups(images: list[dict]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per image: every candidate's feature_vector (placed) and 1 for the true model."""
+    out = []
     for im in images:
         unplaced, placed = _candidates(im)
-        X += [[1.0, *feature_vector(replace(c, **placed[c.cad_id]))] for c in unplaced]
-        y += [c.cad_id == im["truth"] for c in unplaced]
-    w = fit_logistic(np.array(X), np.array(y, float))
+        X = np.array([feature_vector(replace(c, **placed[c.cad_id])) for c in unplaced])
+        out.append((X, np.array([c.cad_id == im["truth"] for c in unplaced], float)))
+    return out
+
+
+def fit(images: list[dict], top: int) -> tuple[np.ndarray, np.ndarray]:
+    """-> (fused weights, one per FEATURES; confidence calibration (a, b, c):
+    p = sigmoid(a * logit + b * log share + c))."""
+    w = fit_conditional_logit(groups(images))
     chosen = [choose(im, w, top) for im in images]
-    Z = np.array([[1.0, z] for _, z in chosen])
-    ok = np.array([c.cad_id == im["truth"] for (c, _), im in zip(chosen, images)], float)
-    c, a = fit_logistic(Z, ok)
-    return w, np.array([a, c])
+    Z = np.array([[1.0, z, q] for _, z, q in chosen])
+    ok = np.array([c.cad_id == im["truth"] for (c, _, _), im in zip(chosen, images)], float)
+    c, a, b = fit_logistic(Z, ok)
+    return w, np.array([a, b, c])
+
+
+def cross_validated_top1(images: list[dict], top: int, folds: int = 5, seed: int = 0) -> float:
+    """Top-1 with each image ranked by weights fitted on the other folds (held-out estimate)."""
+    idx = np.random.default_rng(seed).permutation(len(images))
+    hits = 0
+    for part in np.array_split(idx, folds):
+        held = set(part.tolist())
+        w, _ = fit([images[i] for i in idx if i not in held], top)
+        hits += sum(choose(images[i], w, top)[0].cad_id == images[i]["truth"] for i in part)
+    return hits / max(len(images), 1)
 
 
 def report(images: list[dict], top: int) -> str:
@@ -108,22 +150,23 @@ def report(images: list[dict], top: int) -> str:
     reach = sum(any(c["cad_id"] == im["truth"] for c in im["candidates"]) for im in images)
     lines = [f"images with a detection: {len(images)}; true model among the candidates: {reach}",
              f"candidate rows: {sum(len(im['candidates']) for im in images)}", "",
-             f"fused_weights (b, {', '.join(FEATURES)}) = {tuple(round(float(v), 3) for v in w)}",
-             f"confidence_calibration (a, c) = {tuple(round(float(v), 3) for v in cal)}", "",
+             f"fused_weights ({', '.join(FEATURES)}) = {tuple(round(float(v), 3) for v in w)}",
+             f"confidence_calibration (a, b, c) = {tuple(round(float(v), 3) for v in cal)}", "",
              "| ranking on the tuning set | top-1 (of images with a detection) |", "|---|---|"]
     hit = np.mean([max(im["candidates"], key=lambda c: c["rank_at"])["cad_id"] == im["truth"] for im in images])
     lines.append(f"| SM-AT (s_AT * inliers) | {100 * hit:.1f} % |")
     for k, name in enumerate(FEATURES):
-        one = np.zeros(len(FEATURES) + 1)
-        one[k + 1] = 1.0
+        one = np.zeros(len(FEATURES))
+        one[k] = 1.0
         lines.append(f"| {name} alone (every candidate placed) | {100 * top1(images, one, 99):.1f} % |")
     for k in (1, 2, 3, 4, 5, 99):
         lines.append(f"| fused, rerank_top = {k if k < 99 else 'all'} | {100 * top1(images, w, k):.1f} % |")
+    lines.append(f"| fused, rerank_top = {top}, 5-fold cross-validated | {100 * cross_validated_top1(images, top):.1f} % |")
     # calibration of the answer's confidence at the chosen rerank_top
     lines += ["", f"| confidence (rerank_top = {top}) | images | right |", "|---|---|---|"]
     chosen = [choose(im, w, top) for im in images]
-    p = np.array([probability(c, w, cal) for c, _ in chosen])
-    ok = np.array([c.cad_id == im["truth"] for (c, _), im in zip(chosen, images)])
+    p = np.array([calibrated(z, q, cal) for _, z, q in chosen])
+    ok = np.array([c.cad_id == im["truth"] for (c, _, _), im in zip(chosen, images)])
     for lo, hi in ((0, 0.25), (0.25, 0.5), (0.5, 0.75), (0.75, 1.01)):
         sel = (p >= lo) & (p < hi)
         if sel.any():
@@ -131,19 +174,27 @@ def report(images: list[dict], top: int) -> str:
     return "\n".join(lines)
 
 
-def run_fit_scorer(set_dir: Path, limit: int | None = None, from_rows: bool = False,
+def run_fit_scorer(set_dirs: list[Path], limit: int | None = None, from_rows: bool = False,
                    top: int = DEFAULT_CONFIG.rerank_top, rerank_renders: int = DEFAULT_CONFIG.rerank_renders,
                    overrides: dict | None = None) -> str:
-    """rerank_renders: the candidates' refinement budget the weights are fitted for (the
+    """Fit on the rows of every set in set_dirs, pooled (each set's rows are collected unless
+    from_rows). rerank_renders: the candidates' refinement budget the weights are fitted for (the
     features depend on it, as on `overrides` of the retrieval settings); rows are kept per setting."""
     tag = "".join(f"-{k}{v}" for k, v in sorted((overrides or {}).items()))
-    rows = Path(set_dir) / ROWS_FILE.replace(".json", f"-r{rerank_renders}{tag}.json")
-    if from_rows:
-        images = json.loads(rows.read_text())
-    else:
-        from workers.pipeline import Pipeline
+    images: list[dict] = []
+    pipeline = None
+    for set_dir in map(Path, set_dirs):
+        rows = set_dir / ROWS_FILE.replace(".json", f"-r{rerank_renders}{tag}.json")
+        if from_rows:
+            images += json.loads(rows.read_text())
+            continue
+        if pipeline is None:
+            from workers.pipeline import Pipeline
 
-        config = replace(DEFAULT_CONFIG, rerank_top=99, rerank_renders=rerank_renders, **(overrides or {}))
-        images = collect(Path(set_dir), Pipeline(config=config), limit)
-        rows.write_text(json.dumps(images))
-    return f"rerank_renders = {rerank_renders}, config: {overrides or {}}\n" + report(images, top)
+            config = replace(DEFAULT_CONFIG, rerank_top=99, rerank_renders=rerank_renders, **(overrides or {}))
+            pipeline = Pipeline(config=config)
+        got = collect(set_dir, pipeline, limit)
+        rows.write_text(json.dumps(got))
+        images += got
+    sets = ", ".join(str(d) for d in set_dirs)
+    return f"sets: {sets}; rerank_renders = {rerank_renders}, config: {overrides or {}}\n" + report(images, top)

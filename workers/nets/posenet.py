@@ -134,6 +134,30 @@ def top_bins(out: dict[str, torch.Tensor], k: int) -> tuple[torch.Tensor, torch.
     return torch.stack([idx // n_el, idx % n_el], -1), probs
 
 
+def mirror_average(out: dict[str, torch.Tensor], out_mirrored: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """Test-time flip: combine the outputs for a crop and for its left-right mirror image.
+
+    Mirroring the image about its vertical axis is, for an object symmetric about its canonical
+    x = 0 plane (front -y, up +z: most furniture, vehicles, bottles), the same object seen from
+    (-a, e, -i) (cad_store.frames: R(a, e, i) = Rz(i) Rx(e + 90) Rz(a), and Mx Rz(t) Mx = Rz(-t)).
+    An angle label L -> 360 - L, so the mirrored output's bin b is this one's bin 23 - b with
+    offset 1 - o; elevation is unchanged. Probabilities (and offsets) are averaged; the logits
+    returned are the log of the mean probabilities, so softmax / argmax downstream still apply."""
+    avg: dict[str, torch.Tensor] = {}
+    for name in ANGLES:
+        p1 = out[f"{name}_logits"].softmax(-1)
+        p2 = out_mirrored[f"{name}_logits"].softmax(-1)
+        o1, o2 = out[f"{name}_offset"], out_mirrored[f"{name}_offset"]
+        if name != "elevation":
+            p2, o2 = p2.flip(-1), 1.0 - o2.flip(-1)
+        avg[f"{name}_logits"] = ((p1 + p2) / 2).clamp_min(1e-12).log()
+        avg[f"{name}_offset"] = (o1 + o2) / 2
+    if "category_logits" in out:
+        avg["category_logits"] = ((out["category_logits"].softmax(-1) + out_mirrored["category_logits"].softmax(-1))
+                                  / 2).clamp_min(1e-12).log()
+    return avg
+
+
 # ----------------------------------------------------------------------------------------------
 # VUF (Eqs. 7-9)
 

@@ -43,7 +43,7 @@ class Placer:
         R_virtual; config.place_starts says which are tried), keep the start whose silhouette fits
         the mask best (less config.place_network_weight per 30 deg from the "network" start),
         refine it coarsely (config.rerank_renders; 1 = not at all) and compare its colour render
-        with the photo. Returns c with start / refined_iou / ncc / colour set, and
+        with the photo. Returns c with start / refined_iou / the appearance scores set, and
         the fit at that pose."""
         cfg, img = self.config, self.img
         model = self.cache.models[c.cad_id]
@@ -71,8 +71,8 @@ class Placer:
                             rot_step_deg=cfg.refine_rot_step_deg).T_cam_from_canon
         rgb, depth = self.renderer.render(c.cad_id, T, K_crop, cfg.refine_size, cfg.refine_size)
         iou = mask_iou(depth > 0, self.crop.target)  # the colour render's depth: no extra render
-        ncc, colour = appearance_scores(self.crop.photo, Appearance.of(rgb), self.crop.target, depth > 0)
-        return (replace(c, start=name, refined_iou=iou, ncc=ncc, colour=colour),
+        looks = appearance_scores(self.crop.photo, Appearance.of(rgb), self.crop.target, depth > 0)
+        return (replace(c, start=name, refined_iou=iou, **looks._asdict()),
                 replace(fit, T_cam_from_canon=T))
 
     def polish(self, placement: Placement) -> Placement:

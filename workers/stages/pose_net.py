@@ -17,7 +17,7 @@ import torch
 
 from cad_store import bins
 from cad_store.views import bbox_crop
-from workers.nets.posenet import PoseNet, PoseNetConfig, decode_angles, top_bins
+from workers.nets.posenet import PoseNet, PoseNetConfig, decode_angles, mirror_average, top_bins
 from workers.nets.weights import SHIPPED_DIR, load_network
 
 
@@ -39,12 +39,17 @@ class PoseNetStage:
         self.device = next(self.model.parameters()).device
         self.version = f"{self.config.version}-{self.config.variant}-{Path(weights).stem}"
 
-    def predict(self, rgb: np.ndarray, bbox, top_k: int = 4, radius: int = 1) -> ViewPrior:
-        """rgb: the work image; bbox: the detection's box (work px, pixel-edge)."""
+    def predict(self, rgb: np.ndarray, bbox, top_k: int = 4, radius: int = 1, mirror: bool = False) -> ViewPrior:
+        """rgb: the work image; bbox: the detection's box (work px, pixel-edge). mirror: also run
+        the crop's left-right mirror image and average the two (posenet.mirror_average)."""
         crop = bbox_crop(rgb, bbox, self.config.input_size)
         x = torch.from_numpy(np.ascontiguousarray(crop)).permute(2, 0, 1)[None].float().to(self.device)
         with torch.inference_mode():
-            out = self.model(x)
+            if mirror:
+                both = self.model(torch.cat([x, x.flip(-1)]))
+                out = mirror_average({k: v[:1] for k, v in both.items()}, {k: v[1:] for k, v in both.items()})
+            else:
+                out = self.model(x)
         angles = tuple(float(v) for v in decode_angles(out)[0].cpu())
         pairs, probs = top_bins(out, top_k)
         views: list[int] = []

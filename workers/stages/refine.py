@@ -17,7 +17,7 @@ piecewise constant in the parameters, and the search needs no differentiable ren
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import cv2
 import numpy as np
@@ -115,20 +115,64 @@ def refine_pose(
     return RefineResult(T, best, start, renders)
 
 
+HOG_CELLS = 7  # gradient-orientation histograms on a 7 x 7 grid of cells ...
+HOG_BINS = 9  # ... of 9 unsigned orientations (20 deg each)
+HIST_BINS = (18, 8)  # hue x saturation bins of the colour histogram
+LAB_SCALE = 10.0  # a/b distance (OpenCV 8-bit Lab units) at which the lab score falls to 1/e
+
+
 @dataclass(frozen=True)
 class Appearance:
-    """What appearance_scores compares of one image: gray levels and blurred (r, g) chromaticity.
-    The photo's is computed once per object, a candidate's render's once per placement."""
+    """What appearance_scores compares of one image: gray levels, blurred (r, g) chromaticity and
+    Lab (a, b), gradients for the orientation histograms, and hue / saturation. The photo's is
+    computed once per object, a candidate's render's once per placement."""
 
     gray: np.ndarray  # (S, S) float64
     chroma: np.ndarray  # (S, S, 2) float64, R / (R + G + B) and G / (R + G + B) after a blur
+    lab_ab: np.ndarray  # (S, S, 2) float64, Lab a and b (8-bit units) after the same blur
+    grad_mag: np.ndarray  # (S, S) float64 Sobel gradient magnitude
+    grad_bin: np.ndarray  # (S, S) int orientation bin in [0, HOG_BINS)
+    hsv: np.ndarray  # (S, S, 3) uint8 (OpenCV: hue 0..179)
 
     @classmethod
     def of(cls, rgb: np.ndarray) -> "Appearance":
         gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float64)
         # compared pixel by pixel after a blur, since the alignment is approximate
-        x = cv2.GaussianBlur(rgb, (0, 0), 2.0).astype(np.float64) + 1.0
-        return cls(gray, x[..., :2] / x.sum(axis=-1, keepdims=True))
+        blurred = cv2.GaussianBlur(rgb, (0, 0), 2.0)
+        x = blurred.astype(np.float64) + 1.0
+        gx = cv2.Sobel(gray, cv2.CV_64F, 1, 0, ksize=3)
+        gy = cv2.Sobel(gray, cv2.CV_64F, 0, 1, ksize=3)
+        b = ((np.arctan2(gy, gx) % np.pi) / np.pi * HOG_BINS).astype(int)
+        return cls(gray, x[..., :2] / x.sum(axis=-1, keepdims=True),
+                   cv2.cvtColor(blurred, cv2.COLOR_RGB2LAB)[..., 1:].astype(np.float64),
+                   np.hypot(gx, gy), np.minimum(b, HOG_BINS - 1), cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV))
+
+
+class AppearanceScores(NamedTuple):
+    """A colour render against the photo where both masks agree (appearance_scores)."""
+
+    ncc: float = 0.0
+    colour: float = 0.0
+    lab: float = 0.0
+    hog: float = 0.0
+    hist: float = 0.0
+
+
+def orientation_histograms(a: Appearance, mask: np.ndarray) -> np.ndarray:
+    """HOG-like descriptor: per cell of a HOG_CELLS grid, the gradient magnitude (inside mask)
+    summed per orientation bin; all cells concatenated, unit L2 norm (0 where no gradient)."""
+    S = mask.shape[0]
+    cell = np.minimum(np.arange(S) * HOG_CELLS // S, HOG_CELLS - 1)
+    idx = (cell[:, None] * HOG_CELLS + cell[None, :]) * HOG_BINS + a.grad_bin
+    h = np.bincount(idx[mask], a.grad_mag[mask], HOG_CELLS * HOG_CELLS * HOG_BINS)
+    n = np.linalg.norm(h)
+    return h / n if n > 0 else h
+
+
+def hue_saturation_histogram(a: Appearance, mask: np.ndarray) -> np.ndarray:
+    """Hue x saturation histogram of the pixels in mask, summing to 1."""
+    h = cv2.calcHist([a.hsv], [0, 1], mask.astype(np.uint8), list(HIST_BINS), [0, 180, 0, 256])
+    return h / max(float(h.sum()), 1e-9)
 
 
 @dataclass(frozen=True)
@@ -152,21 +196,30 @@ class CropView:
         return cls(C, target, small, Appearance.of(small))
 
 
-def appearance_scores(photo: Appearance, render: Appearance, target: np.ndarray, rendered: np.ndarray) -> tuple[float, float]:
-    """(ncc, colour) of a colour render against the photo where both masks agree.
+def appearance_scores(photo: Appearance, render: Appearance, target: np.ndarray, rendered: np.ndarray) -> AppearanceScores:
+    """How a colour render looks against the photo where both masks agree (all 0 when they
+    overlap on fewer than 20 pixels):
 
     ncc: zero-mean normalised cross-correlation of the gray levels (shading and part layout,
     insensitive to exposure and contrast), in [-1, 1]. colour: the mean over those pixels of
     exp(-d / 0.1), d the distance between the photo's and the render's (r, g) chromaticities after
     a blur, in (0, 1] (brightness left out: it follows the lighting; per pixel rather than the mean
-    colour: measured 61.9 vs 60.2 % top-1 on the tuning set)."""
+    colour: measured 61.9 vs 60.2 % top-1 on the tuning set). lab: the same with the Lab (a, b)
+    distance, exp(-d / LAB_SCALE) (perceptual: separates colours rg chromaticity crowds together).
+    hog: cosine of the two orientation_histograms (internal edges and their layout, lighting-
+    invariant), in [0, 1]. hist: intersection of the two hue_saturation_histograms, in [0, 1]
+    (colour proportions, insensitive to misalignment). lab, hog and hist together: tuning-set
+    top-1 71 -> 77 %, docs/BENCHMARKS.md "Appearance features"."""
     both = target & rendered
     if np.count_nonzero(both) < 20:
-        return 0.0, 0.0
+        return AppearanceScores()
     g1, g2 = photo.gray[both], render.gray[both]
     g1 = g1 - g1.mean()
     g2 = g2 - g2.mean()
     den = np.sqrt((g1 ** 2).sum() * (g2 ** 2).sum())
     ncc = float((g1 * g2).sum() / den) if den > 1e-6 else 0.0
     d = np.linalg.norm(photo.chroma[both] - render.chroma[both], axis=1)
-    return ncc, float(np.exp(-d / 0.1).mean())
+    d_lab = np.linalg.norm(photo.lab_ab[both] - render.lab_ab[both], axis=1)
+    hog = float(orientation_histograms(photo, both) @ orientation_histograms(render, both))
+    hist = float(np.minimum(hue_saturation_histogram(photo, both), hue_saturation_histogram(render, both)).sum())
+    return AppearanceScores(ncc, float(np.exp(-d / 0.1).mean()), float(np.exp(-d_lab / LAB_SCALE).mean()), hog, hist)

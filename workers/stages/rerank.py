@@ -1,17 +1,22 @@
 """The fused scorer: candidates re-ranked by render-and-compare, fused with the feature evidence.
 
 SM-AT / SM-NI judge a candidate by the local features of one cached view. The fused scorer also
-asks how well the candidate explains the photo once placed and refined in 6-DoF
-(workers/stages/refine.py): its silhouette IoU with the detected mask, and how its colour render
-compares with the photo inside the mask. Each candidate gets a logistic score
+asks how well the candidate explains the photo once placed in 6-DoF (workers/stages/place.py):
+its silhouette IoU with the detected mask, and how its colour render compares with the photo
+inside the mask (workers/stages/refine.py appearance_scores). Each candidate gets a linear score
 
-    p = sigmoid(b + w . (refined_iou, sil_iou, log(1 + inliers), s_at, ncc, colour))
+    z = w . (refined_iou, sil_iou, log(1 + inliers), s_at, ncc, colour, lab, hog, hist)
 
-(the probability that it is the object's model; the weights are fitted on a tuning set rendered
-with another seed: `cadpose bench fit-scorer`, docs/BENCHMARKS.md), reported after Platt scaling
-(PipelineConfig.confidence_calibration) so that the answer's score is its calibrated confidence. Placing every candidate
-would cost ~10 refinements, so only the `rerank_top` best by the cheap score (no render terms,
-the silhouette IoU standing in for the refined one) are placed; the rest rank below them.
+and the object's model is the candidate with the highest z. The weights are those of a
+conditional logit, p(candidate j | image) = softmax_j(z), fitted on a tuning set rendered with
+another seed (`cadpose bench fit-scorer`, docs/BENCHMARKS.md): it is fitted to pick the right one
+among an image's candidates, which is the decision made here (an independent per-candidate
+logistic came 1-3 points lower). The answer's confidence is calibrated by a second logistic
+(PipelineConfig.confidence_calibration, Platt scaling on two inputs): sigmoid(a z + b log q + c),
+q the candidate's softmax share among the placed ones -- how well it explains the photo, and how
+far ahead of the others it is. Placing every candidate would cost ~10 renders and comparisons,
+so only the `rerank_top` best by the cheap score (no render terms, the silhouette IoU standing in
+for the refined one) are placed; the rest rank below them.
 """
 from __future__ import annotations
 
@@ -23,28 +28,44 @@ import numpy as np
 
 from workers.stages.retrieve import CandidateScore
 
-FEATURES = ("refined_iou", "sil_iou", "log_inliers", "s_at", "ncc", "colour")
+FEATURES = ("refined_iou", "sil_iou", "log_inliers", "s_at", "ncc", "colour", "lab", "hog", "hist")
+APPEARANCE = FEATURES[4:]  # known only once placed and rendered
 
 
 def feature_vector(c: CandidateScore, placed: bool = True) -> np.ndarray:
     """The fused scorer's inputs; unplaced: the silhouette IoU for the refined one, no appearance."""
     refined = c.refined_iou if placed and c.refined_iou is not None else c.sil_iou
-    ncc, colour = (c.ncc, c.colour) if placed else (0.0, 0.0)
-    return np.array([refined, c.sil_iou, math.log1p(c.inliers), c.s_at, ncc, colour])
+    looks = [getattr(c, k) if placed else 0.0 for k in APPEARANCE]
+    return np.array([refined, c.sil_iou, math.log1p(c.inliers), c.s_at, *looks])
 
 
 def logit(c: CandidateScore, weights, placed: bool = True) -> float:
-    return float(weights[0] + np.dot(weights[1:], feature_vector(c, placed)))
+    """z = weights . feature_vector (weights: one per FEATURES)."""
+    return float(np.dot(weights, feature_vector(c, placed)))
+
+
+def log_shares(z: np.ndarray) -> np.ndarray:
+    """log softmax of the logits z (each one's share log q)."""
+    z = np.asarray(z, np.float64)
+    m = z.max()
+    return z - (m + math.log(np.exp(z - m).sum()))
 
 
 def sigmoid(x: float) -> float:
     return 1.0 / (1.0 + math.exp(-x)) if x > -60 else 0.0
 
 
-def probability(c: CandidateScore, weights, calibration=(1.0, 0.0), placed: bool = True) -> float:
-    """The calibrated probability that c is right: sigmoid(a * logit + c) (Platt scaling)."""
-    a, b = calibration
-    return sigmoid(a * logit(c, weights, placed) + b)
+def calibrated(z: float, log_share: float, calibration) -> float:
+    """The probability that a candidate with logit z and softmax share exp(log_share) is right:
+    sigmoid(a z + b log q + c) (Platt scaling on two inputs)."""
+    a, b, c = calibration
+    return sigmoid(a * z + b * log_share + c)
+
+
+def probability(c: CandidateScore, weights, calibration=(1.0, 0.0, 0.0), placed: bool = True,
+                log_share: float = 0.0) -> float:
+    """The calibrated probability that c is right (log_share 0: the only candidate placed)."""
+    return calibrated(logit(c, weights, placed), log_share, calibration)
 
 
 def rerank(
@@ -52,15 +73,21 @@ def rerank(
     place: Callable[[CandidateScore], CandidateScore],
     weights,
     top: int,
-    calibration=(1.0, 0.0),
+    calibration=(1.0, 0.0, 0.0),
 ) -> list[CandidateScore]:
     """candidates: one per model (sil_iou, inliers, s_at set); place(c) fits and refines c and
-    returns it with refined_iou, ncc and colour filled in. Returns the candidates ranked by the
-    fused score (`fused`: the calibrated probability; the unplaced keep refined_iou None and rank
-    below the placed)."""
+    returns it with refined_iou and the appearance scores filled in. Returns the candidates
+    ranked by logit (`fused`: the calibrated probability; the unplaced keep refined_iou None and
+    rank below the placed, each with its share as if it had joined them)."""
     order = sorted(candidates, key=lambda c: -logit(c, weights, placed=False))
-    placed = [place(c) for c in order[:top]]
-    placed = sorted((replace(c, fused=probability(c, weights, calibration)) for c in placed), key=lambda c: -c.fused)
-    floor = placed[-1].fused if placed else 1.0
-    rest = [replace(c, fused=min(probability(c, weights, calibration, placed=False), floor)) for c in order[top:]]
+    placed = sorted((place(c) for c in order[:top]), key=lambda c: -logit(c, weights))
+    z = np.array([logit(c, weights) for c in placed])
+    shares = log_shares(z) if len(z) else z
+    placed = [replace(c, fused=calibrated(zc, q, calibration)) for c, zc, q in zip(placed, z, shares)]
+    floor = min((c.fused for c in placed), default=1.0)
+    rest = []
+    for c in order[top:]:
+        zu = logit(c, weights, placed=False)
+        q = float(log_shares(np.append(z, zu))[-1])
+        rest.append(replace(c, fused=min(calibrated(zu, q, calibration), floor)))
     return placed + rest

@@ -74,6 +74,9 @@ class CandidateScore:
     refined_iou: float | None = None  # silhouette IoU after fit + refine (fused scorer's top candidates)
     ncc: float = 0.0  # ... gray-level correlation of its colour render with the photo
     colour: float = 0.0  # ... per-pixel chromaticity agreement in (0, 1]
+    lab: float = 0.0  # ... per-pixel Lab (a, b) agreement in (0, 1]
+    hog: float = 0.0  # ... cosine of the gradient-orientation histograms
+    hist: float = 0.0  # ... hue / saturation histogram intersection
     fused: float = 0.0  # fused scorer: probability that this is the object's model
     start: str = "feature"  # which rotation its placement started from (config.place_starts)
 
