@@ -41,8 +41,10 @@ class PipelineConfig:
     # IoU, log(1 + inliers), s_AT, ncc, colour, lab, hog, hist), fitted by `cadpose bench fit-scorer`
     # on the tuning sets (seeds 1 and 2)
     fused_weights: tuple[float, ...] = (3.741, 7.805, 1.237, 3.244, 2.202, 6.863, 11.236, 4.735, 3.505)
-    confidence_calibration: tuple[float, float, float] = (0.296, 2.864, -6.883)  # sigmoid(a z + b log share + c)
+    confidence_calibration: tuple[float, ...] = (0.208, 2.978, -4.726, 0.407)  # sigmoid(a z + b log share + c + d log n_placed)
     rerank_top: int = 4  # candidates placed and compared by rendering (measured 1-5 and all)
+    rerank_extend_below: float = 0.8  # best placed one's confidence below this: place more ...
+    rerank_extend_top: int = 10  # ... up to this many in all (measured: docs/BENCHMARKS.md)
     max_alternatives: int = 3  # pose hypotheses returned besides the answer
     # fit
     f_grid: tuple[float, float, float] = (50.0, 1480.0, 20.0)  # paper: f in {50, 70, ..., 1480} (crop px)

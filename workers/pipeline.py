@@ -304,7 +304,7 @@ class Pipeline:
 
         if options.scorer == Scorer.fused or self.rank_all_scorers:
             rankings[Scorer.fused] = rerank(rankings[Scorer.sm_at], place, cfg.fused_weights, cfg.rerank_top,
-                                            cfg.confidence_calibration)
+                                            cfg.confidence_calibration, cfg.rerank_extend_top, cfg.rerank_extend_below)
         ranked = rankings[options.scorer]
         best = ranked[0]
         if options.scorer != Scorer.fused and best.inliers == 0 and hyps[0].cad_id in own_hyp:

@@ -47,8 +47,8 @@ def test_choose_places_only_the_top_by_the_cheap_logit():
     w = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
     im = {"truth": "b", "candidates": [_cand("a", 0.9, 0.5), _cand("b", 0.8, 0.95), _cand("c", 0.1, 0.99)]}
     assert choose(im, w, top=1)[0].cad_id == "a"  # only a placed
-    c, z, q = choose(im, w, top=2)
-    assert c.cad_id == "b" and z == pytest.approx(0.95)  # c would win but is never placed
+    c, z, q, n = choose(im, w, top=2)
+    assert c.cad_id == "b" and z == pytest.approx(0.95) and n == 2  # c would win but is never placed
     assert q == pytest.approx(0.95 - np.log(np.exp(0.95) + np.exp(0.5)))  # its share among a, b
     assert choose(im, w, top=3)[0].cad_id == "c"
     assert top1([im], w, 2) == 1.0 and top1([im], w, 3) == 0.0
@@ -62,9 +62,12 @@ def test_fit_picks_the_feature_that_separates_and_calibrates():
         cands = [dict(_cand(f"m{j}", *rng.uniform(0.5, 0.9, 2)), colour=float(rng.uniform(0, 0.5))) for j in range(4)]
         cands[k % 4]["colour"] = 0.9 if k % 6 else 0.05  # every sixth image: the evidence misleads
         images.append({"truth": f"m{k % 4}", "candidates": cands})
-    w, (a, b, c) = fit(images, top=4)
+    w, cal = fit(images, top=4)
     assert np.argmax(np.abs(w)) == 5 and w[5] > 0  # FEATURES[5] = colour
-    assert top1(images, w, 4) == pytest.approx(50 / 60)
+    assert top1(images, w, 4) == pytest.approx(50 / 60) and len(cal) == 4
+    # calibrated: the mean confidence of the answers is about the share of them that is right
+    conf = [choose(im, w, 4, cal)[0].fused for im in images]
+    assert np.mean(conf) == pytest.approx(50 / 60, abs=0.05)
 
 
 def test_parse_overrides_types_and_errors():

@@ -34,6 +34,8 @@ def test_shares_and_calibration_hand_values():
     assert np.exp(q) == pytest.approx([math.e / (math.e + 1), 1 / (math.e + 1)])
     # sigmoid(a z + b log q + c) with a = 1, b = 2, c = -1, z = 1, q = 1/2: sigmoid(-2 log 2) = 1/5
     assert calibrated(1.0, math.log(0.5), (1.0, 2.0, -1.0)) == pytest.approx(0.2)
+    # with d = 1 / log 2 and two placed: + 1 -> sigmoid(1 - 2 log 2) = 1 / (1 + 4 / e)
+    assert calibrated(1.0, math.log(0.5), (1.0, 2.0, -1.0, 1 / math.log(2)), 2) == pytest.approx(1 / (1 + 4 / math.e))
 
 
 def test_rerank_places_the_top_candidates_and_lets_rendering_decide():
@@ -52,3 +54,26 @@ def test_rerank_places_the_top_candidates_and_lets_rendering_decide():
     assert [c.cad_id for c in ranked] == ["b", "a", "c", "d"]  # b's render wins; c, d stay below
     assert ranked[0].fused > ranked[1].fused >= ranked[2].fused >= ranked[3].fused
     assert ranked[2].refined_iou is None and 0 < ranked[0].fused < 1
+
+
+def test_rerank_places_more_only_while_unsure():
+    from dataclasses import replace
+
+    cands = [_cand(k, 0.9 - 0.1 * j, 10, 0.5) for j, k in enumerate("abcde")]
+    refined = {"a": 0.6, "b": 0.6, "c": 0.6, "d": 0.95, "e": 0.5}
+
+    def run(below):
+        calls = []
+
+        def place(c):
+            calls.append(c.cad_id)
+            return replace(c, refined_iou=refined[c.cad_id])
+
+        return rerank(cands, place, W, top=2, calibration=(1.0, 1.0, -5.0), extend_top=4, extend_below=below), calls
+
+    # two placed; a near tie between a and b (shares ~1/2) -> confidence sigmoid(z_a + log q - 5) < 0.99
+    ranked, calls = run(0.99)
+    assert calls == ["a", "b", "c", "d"] and ranked[0].cad_id == "d"  # d, found by the extension, wins
+    assert ranked[4].cad_id == "e" and ranked[4].refined_iou is None  # beyond extend_top: not placed
+    ranked, calls = run(0.0)  # never unsure enough: the two only
+    assert calls == ["a", "b"] and ranked[0].cad_id == "a"

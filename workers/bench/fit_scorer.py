@@ -23,7 +23,7 @@ import numpy as np
 from app.schemas import EstimateOptions, Intrinsics, Scorer
 from workers.bench.make import load_test_set
 from workers.config import DEFAULT_CONFIG
-from workers.stages.rerank import FEATURES, calibrated, feature_vector, log_shares, logit, rerank
+from workers.stages.rerank import FEATURES, feature_vector, log_shares, logit, rerank
 from workers.stages.retrieve import CandidateScore
 
 ROWS_FILE = "fit-scorer-rows.json"
@@ -100,13 +100,18 @@ def fit_conditional_logit(groups: list[tuple[np.ndarray, np.ndarray]], l2: float
     return w
 
 
-def choose(im: dict, w, top: int) -> tuple[CandidateScore, float, float]:
-    """The worker's procedure (rerank: the `top` best by the cheap logit placed, the best placed
-    one by the full logit) on a row -> (chosen candidate, its logit, its log share among the placed)."""
+def choose(im: dict, w, top: int, calibration=None, extend_top: int = 0,
+           extend_below: float = 0.0) -> tuple[CandidateScore, float, float, int]:
+    """The worker's procedure (rerank: the `top` best by the cheap logit placed, more when the best
+    placed one's calibrated probability is below extend_below, the best placed one by the full
+    logit) on a row -> (chosen candidate, its logit, its log share among the placed, how many
+    were placed)."""
     unplaced, placed = _candidates(im)
-    ranked = rerank(unplaced, lambda c: replace(c, **placed[c.cad_id]), w, top)
-    z = np.array([logit(c, w) for c in ranked[:top]])
-    return ranked[0], float(z[0]), float(log_shares(z)[0])
+    cal = calibration if calibration is not None else (1.0, 0.0, 0.0)
+    ranked = rerank(unplaced, lambda c: replace(c, **placed[c.cad_id]), w, top, cal, extend_top, extend_below)
+    n = sum(c.refined_iou is not None for c in ranked)
+    z = np.array([logit(c, w) for c in ranked[:n]])
+    return ranked[0], float(z[0]), float(log_shares(z)[0]), n
 
 
 def top1(images: list[dict], w, top: int) -> float:
@@ -123,25 +128,33 @@ def groups(images: list[dict]) -> list[tuple[np.ndarray, np.ndarray]]:
     return out
 
 
-def fit(images: list[dict], top: int) -> tuple[np.ndarray, np.ndarray]:
-    """-> (fused weights, one per FEATURES; confidence calibration (a, b, c):
-    p = sigmoid(a * logit + b * log share + c))."""
+def fit(images: list[dict], top: int, extend_top: int = DEFAULT_CONFIG.rerank_extend_top,
+        extend_below: float = DEFAULT_CONFIG.rerank_extend_below) -> tuple[np.ndarray, np.ndarray]:
+    """-> (fused weights, one per FEATURES; confidence calibration (a, b, c, d):
+    p = sigmoid(a * logit + b * log share + c + d * log n_placed)), the calibration fitted on the
+    answers of the worker's procedure (top placed, extended while unsure). The extension's gate
+    uses the calibration itself, so it is refitted a few times from no gate (top only)."""
     w = fit_conditional_logit(groups(images))
-    chosen = [choose(im, w, top) for im in images]
-    Z = np.array([[1.0, z, q] for _, z, q in chosen])
-    ok = np.array([c.cad_id == im["truth"] for (c, _, _), im in zip(chosen, images)], float)
-    c, a, b = fit_logistic(Z, ok)
-    return w, np.array([a, b, c])
+    cal = np.zeros(4)
+    for k in range(3):
+        chosen = [choose(im, w, top, cal, extend_top, extend_below if k else 0.0) for im in images]
+        Z = np.array([[1.0, z, q, np.log(n)] for _, z, q, n in chosen])
+        ok = np.array([c.cad_id == im["truth"] for (c, *_), im in zip(chosen, images)], float)
+        c, a, b, d = fit_logistic(Z, ok)
+        cal = np.array([a, b, c, d])
+    return w, cal
 
 
-def cross_validated_top1(images: list[dict], top: int, folds: int = 5, seed: int = 0) -> float:
-    """Top-1 with each image ranked by weights fitted on the other folds (held-out estimate)."""
+def cross_validated_top1(images: list[dict], top: int, folds: int = 5, seed: int = 0,
+                         extend_top: int = 0, extend_below: float = 0.0) -> float:
+    """Top-1 with each image ranked by weights (and calibration, which the extension's gate
+    uses) fitted on the other folds (held-out estimate)."""
     idx = np.random.default_rng(seed).permutation(len(images))
     hits = 0
     for part in np.array_split(idx, folds):
         held = set(part.tolist())
-        w, _ = fit([images[i] for i in idx if i not in held], top)
-        hits += sum(choose(images[i], w, top)[0].cad_id == images[i]["truth"] for i in part)
+        w, cal = fit([images[i] for i in idx if i not in held], top)
+        hits += sum(choose(images[i], w, top, cal, extend_top, extend_below)[0].cad_id == images[i]["truth"] for i in part)
     return hits / max(len(images), 1)
 
 
@@ -151,7 +164,7 @@ def report(images: list[dict], top: int) -> str:
     lines = [f"images with a detection: {len(images)}; true model among the candidates: {reach}",
              f"candidate rows: {sum(len(im['candidates']) for im in images)}", "",
              f"fused_weights ({', '.join(FEATURES)}) = {tuple(round(float(v), 3) for v in w)}",
-             f"confidence_calibration (a, b, c) = {tuple(round(float(v), 3) for v in cal)}", "",
+             f"confidence_calibration (a, b, c, d) = {tuple(round(float(v), 3) for v in cal)}", "",
              "| ranking on the tuning set | top-1 (of images with a detection) |", "|---|---|"]
     hit = np.mean([max(im["candidates"], key=lambda c: c["rank_at"])["cad_id"] == im["truth"] for im in images])
     lines.append(f"| SM-AT (s_AT * inliers) | {100 * hit:.1f} % |")
@@ -162,11 +175,22 @@ def report(images: list[dict], top: int) -> str:
     for k in (1, 2, 3, 4, 5, 99):
         lines.append(f"| fused, rerank_top = {k if k < 99 else 'all'} | {100 * top1(images, w, k):.1f} % |")
     lines.append(f"| fused, rerank_top = {top}, 5-fold cross-validated | {100 * cross_validated_top1(images, top):.1f} % |")
-    # calibration of the answer's confidence at the chosen rerank_top
-    lines += ["", f"| confidence (rerank_top = {top}) | images | right |", "|---|---|---|"]
-    chosen = [choose(im, w, top) for im in images]
-    p = np.array([calibrated(z, q, cal) for _, z, q in chosen])
-    ok = np.array([c.cad_id == im["truth"] for (c, _, _), im in zip(chosen, images)])
+    cv = cross_validated_top1(images, top, extend_top=DEFAULT_CONFIG.rerank_extend_top,
+                              extend_below=DEFAULT_CONFIG.rerank_extend_below)
+    lines.append(f"| fused, rerank_top = {top}, up to {DEFAULT_CONFIG.rerank_extend_top} below confidence "
+                 f"{DEFAULT_CONFIG.rerank_extend_below}, 5-fold cross-validated | {100 * cv:.1f} % |")
+    for below in (0.5, 0.8, 0.9):  # the worker's extension: more candidates placed while unsure
+        ext = [choose(im, w, top, cal, DEFAULT_CONFIG.rerank_extend_top, below) for im in images]
+        hit = np.mean([c.cad_id == im["truth"] for (c, *_), im in zip(ext, images)])
+        more = np.mean([choose(im, w, top, cal)[0].fused < below for im in images])
+        lines.append(f"| fused, rerank_top = {top}, up to {DEFAULT_CONFIG.rerank_extend_top} below confidence {below}"
+                     f" ({100 * more:.0f} % of photos) | {100 * hit:.1f} % |")
+    # calibration of the answer's confidence under the worker's procedure
+    ext_top, ext_below = DEFAULT_CONFIG.rerank_extend_top, DEFAULT_CONFIG.rerank_extend_below
+    lines += ["", f"| confidence (rerank_top = {top}, up to {ext_top} below {ext_below}) | images | right |", "|---|---|---|"]
+    chosen = [choose(im, w, top, cal, ext_top, ext_below) for im in images]
+    p = np.array([c.fused for c, *_ in chosen])
+    ok = np.array([c.cad_id == im["truth"] for (c, *_), im in zip(chosen, images)])
     for lo, hi in ((0, 0.25), (0.25, 0.5), (0.5, 0.75), (0.75, 1.01)):
         sel = (p >= lo) & (p < hi)
         if sel.any():

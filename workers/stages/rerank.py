@@ -12,11 +12,12 @@ conditional logit, p(candidate j | image) = softmax_j(z), fitted on a tuning set
 another seed (`cadpose bench fit-scorer`, docs/BENCHMARKS.md): it is fitted to pick the right one
 among an image's candidates, which is the decision made here (an independent per-candidate
 logistic came 1-3 points lower). The answer's confidence is calibrated by a second logistic
-(PipelineConfig.confidence_calibration, Platt scaling on two inputs): sigmoid(a z + b log q + c),
-q the candidate's softmax share among the placed ones -- how well it explains the photo, and how
+(PipelineConfig.confidence_calibration, Platt scaling): sigmoid(a z + b log q + c + d log n), q
+the candidate's softmax share among the n placed ones -- how well it explains the photo, and how
 far ahead of the others it is. Placing every candidate would cost ~10 renders and comparisons,
 so only the `rerank_top` best by the cheap score (no render terms, the silhouette IoU standing in
-for the refined one) are placed; the rest rank below them.
+for the refined one) are placed, and more of them only when the best placed one is not yet
+confident (`rerank_extend_below`); the rest rank below them.
 """
 from __future__ import annotations
 
@@ -55,17 +56,26 @@ def sigmoid(x: float) -> float:
     return 1.0 / (1.0 + math.exp(-x)) if x > -60 else 0.0
 
 
-def calibrated(z: float, log_share: float, calibration) -> float:
-    """The probability that a candidate with logit z and softmax share exp(log_share) is right:
-    sigmoid(a z + b log q + c) (Platt scaling on two inputs)."""
-    a, b, c = calibration
-    return sigmoid(a * z + b * log_share + c)
+def calibrated(z: float, log_share: float, calibration, n_placed: int = 1) -> float:
+    """The probability that a candidate with logit z, softmax share exp(log_share) among the
+    n_placed candidates placed is right: sigmoid(a z + b log q + c + d log n) (Platt scaling on
+    three inputs; a share among ten placed means more than the same share among four)."""
+    a, b, c, *d = calibration
+    return sigmoid(a * z + b * log_share + c + (d[0] * math.log(max(n_placed, 1)) if d else 0.0))
 
 
 def probability(c: CandidateScore, weights, calibration=(1.0, 0.0, 0.0), placed: bool = True,
-                log_share: float = 0.0) -> float:
+                log_share: float = 0.0, n_placed: int = 1) -> float:
     """The calibrated probability that c is right (log_share 0: the only candidate placed)."""
-    return calibrated(logit(c, weights, placed), log_share, calibration)
+    return calibrated(logit(c, weights, placed), log_share, calibration, n_placed)
+
+
+def _scored(placed: list[CandidateScore], weights, calibration) -> tuple[list[CandidateScore], np.ndarray]:
+    """Placed candidates best first, each with its calibrated probability; and their logits."""
+    placed = sorted(placed, key=lambda c: -logit(c, weights))
+    z = np.array([logit(c, weights) for c in placed])
+    shares = log_shares(z) if len(z) else z
+    return [replace(c, fused=calibrated(zc, q, calibration, len(z))) for c, zc, q in zip(placed, z, shares)], z
 
 
 def rerank(
@@ -74,20 +84,27 @@ def rerank(
     weights,
     top: int,
     calibration=(1.0, 0.0, 0.0),
+    extend_top: int = 0,
+    extend_below: float = 0.0,
 ) -> list[CandidateScore]:
     """candidates: one per model (sil_iou, inliers, s_at set); place(c) fits and refines c and
-    returns it with refined_iou and the appearance scores filled in. Returns the candidates
-    ranked by logit (`fused`: the calibrated probability; the unplaced keep refined_iou None and
-    rank below the placed, each with its share as if it had joined them)."""
+    returns it with refined_iou and the appearance scores filled in. The `top` best by the cheap
+    score are placed; when the best placed one's calibrated probability is below extend_below,
+    the next ones up to extend_top in all are placed too (hard photos get more renders, easy ones
+    do not). Returns the candidates ranked by logit (`fused`: the calibrated probability; the
+    unplaced keep refined_iou None and rank below the placed, each with its share as if it had
+    joined them)."""
     order = sorted(candidates, key=lambda c: -logit(c, weights, placed=False))
-    placed = sorted((place(c) for c in order[:top]), key=lambda c: -logit(c, weights))
-    z = np.array([logit(c, weights) for c in placed])
-    shares = log_shares(z) if len(z) else z
-    placed = [replace(c, fused=calibrated(zc, q, calibration)) for c, zc, q in zip(placed, z, shares)]
-    floor = min((c.fused for c in placed), default=1.0)
+    placed = [place(c) for c in order[:top]]
+    ranked, z = _scored(placed, weights, calibration)
+    if ranked and ranked[0].fused < extend_below and extend_top > top:
+        placed += [place(c) for c in order[top:extend_top]]
+        top = max(top, extend_top)
+        ranked, z = _scored(placed, weights, calibration)
+    floor = min((c.fused for c in ranked), default=1.0)
     rest = []
     for c in order[top:]:
         zu = logit(c, weights, placed=False)
         q = float(log_shares(np.append(z, zu))[-1])
-        rest.append(replace(c, fused=min(calibrated(zu, q, calibration), floor)))
-    return placed + rest
+        rest.append(replace(c, fused=min(calibrated(zu, q, calibration, len(z) + 1), floor)))
+    return ranked + rest
