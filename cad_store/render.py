@@ -4,12 +4,17 @@ pyrender pitfalls handled here: a pyrender.Mesh binds to the context of the rend
 drew it, and deleting a renderer breaks the others in the process — so there is exactly one
 OffscreenRenderer, resized as needed, and its meshes are kept by model key.
 
+Depth-only renders (silhouettes for placement and refinement) go through cad_store/depth_gl.py,
+raw OpenGL in a context of its own (~1 ms instead of ~1.8-2.3 ms, sampled at pixel centres);
+`CADPOSE_RAW_DEPTH=false` keeps them in pyrender. The render cache uses colour renders only.
+
 Camera convention in: OpenCV K (pixel (0, 0) = centre of the top-left pixel) and
 T_cam_from_canon (OpenCV camera). Out: rgb (H, W, 3) uint8 and depth (H, W) float32 metres
 (0 = background).
 """
 from __future__ import annotations
 
+import logging
 import os
 import threading
 from dataclasses import dataclass
@@ -56,12 +61,21 @@ class Renderer:
         self._renderer = None
         self._scenes: dict[str, tuple] = {}  # key -> (scene, camera node, light node)
         self._depth_scenes: dict[str, tuple] = {}  # key -> (merged-mesh scene, camera node)
+        self._merged: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # key -> (vertices, faces) for depth_gl
+        self._raw = None  # depth_gl.DepthRenderer, made with the pyrender context
         self._lock = threading.Lock()
 
     def _ensure(self, width: int, height: int):
         if self._renderer is None:
             _import_torchvision_first()
             self._renderer = self._pyrender.OffscreenRenderer(width, height)
+            if os.environ.get("CADPOSE_RAW_DEPTH", "true").lower() not in ("0", "false", "no"):
+                try:
+                    from cad_store.depth_gl import DepthRenderer
+
+                    self._raw = DepthRenderer()
+                except Exception as e:  # a GL without 3.3 core: pyrender's path still works
+                    logging.getLogger(__name__).warning("raw depth renderer unavailable (%s); using pyrender", e)
         elif (self._renderer.viewport_width, self._renderer.viewport_height) != (width, height):
             self._renderer.viewport_width = width
             self._renderer.viewport_height = height
@@ -91,10 +105,14 @@ class Renderer:
         depth_scene = pr.Scene(bg_color=[0, 0, 0, 0])
         depth_scene.add(pr.Mesh.from_trimesh(merged, smooth=False))
         self._depth_scenes[key] = (depth_scene, depth_scene.add(pr.IntrinsicsCamera(1.0, 1.0, 0.0, 0.0)))
+        self._merged[key] = (np.asarray(merged.vertices), np.asarray(merged.faces))
 
     def drop_model(self, key: str) -> None:
         self._scenes.pop(key, None)
         self._depth_scenes.pop(key, None)
+        self._merged.pop(key, None)
+        if self._raw is not None:
+            self._raw.drop_model(key)
 
     def render(
         self,
@@ -112,6 +130,10 @@ class Renderer:
         with self._lock:
             renderer = self._ensure(width, height)
             scene, cam_node, light_node = self._scenes[key]
+            if not color and self._raw is not None:
+                if not self._raw.has_model(key):
+                    self._raw.add_model(key, *self._merged[key])
+                return None, self._raw.render(key, T_cam_from_canon, K, width, height, znear, zfar)
             if not color:
                 scene, cam_node = self._depth_scenes[key]
             # pyrender's IntrinsicsCamera measures cx, cy in GL pixel units (pixel centres at +0.5).

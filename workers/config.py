@@ -40,8 +40,8 @@ class PipelineConfig:
     # fused scorer (workers/stages/rerank.py): conditional-logit weights of (refined IoU, silhouette
     # IoU, log(1 + inliers), s_AT, ncc, colour, lab, hog, hist), fitted by `cadpose bench fit-scorer`
     # on the tuning sets (seeds 1 and 2)
-    fused_weights: tuple[float, ...] = (3.741, 7.805, 1.237, 3.244, 2.202, 6.863, 11.236, 4.735, 3.505)
-    confidence_calibration: tuple[float, ...] = (0.208, 2.978, -4.726, 0.407)  # sigmoid(a z + b log share + c + d log n_placed)
+    fused_weights: tuple[float, ...] = (3.837, 7.618, 1.455, 3.169, 2.048, 6.976, 11.213, 4.857, 3.511)
+    confidence_calibration: tuple[float, ...] = (0.2, 2.993, -4.303, 0.278)  # sigmoid(a z + b log share + c + d log n_placed)
     rerank_top: int = 4  # candidates placed and compared by rendering (measured 1-5 and all)
     rerank_extend_below: float = 0.8  # best placed one's confidence below this: place more ...
     rerank_extend_top: int = 10  # ... up to this many in all (measured: docs/BENCHMARKS.md)
@@ -59,7 +59,7 @@ class PipelineConfig:
     refine_size: int = 112  # crop side (px) of the depth-only renders
     refine_margin: float = 0.25  # crop = box side * (1 + 2 margin)
     rerank_renders: int = 1  # render budget of each candidate's refinement (1 = placed, not refined; 1 and 40 measured)
-    refine_renders: int = 30  # ... of the chosen one's final refinement
+    refine_renders: int = 50  # ... of the chosen one's final refinement (30 / 40 / 50 measured, docs/BENCHMARKS.md)
     refine_rot_step_deg: float = 6.0  # first rotation step (final refinement: half); halves down to 0.75
     # rotations each candidate is placed from (its feature view, its model's best silhouette view,
     # the rotation network's continuous angles); the start whose silhouette fits best is kept

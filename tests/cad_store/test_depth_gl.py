@@ -1,0 +1,84 @@
+"""The raw-GL depth renderer against hand-checked geometry and against pyrender."""
+import numpy as np
+import pytest
+import trimesh
+
+from cad_store.depth_gl import linear_depth, projection_matrix
+from cad_store.frames import make_transform, view_rotation
+from cad_store.render import get_renderer, k_matrix
+
+
+def test_projection_matrix_is_pyrenders():
+    import pyrender
+
+    K = k_matrix(300.0, 310.0, 159.5, 121.0)
+    cam = pyrender.IntrinsicsCamera(300.0, 310.0, 160.0, 121.5, znear=0.05, zfar=50.0)
+    np.testing.assert_allclose(projection_matrix(K, 320, 240, 0.05, 50.0), cam.get_projection_matrix(320, 240))
+    # hand values: 2 fx / W = 600 / 320; 1 - 2 (cx + 0.5) / W = 1 - 320 / 320 = 0
+    P = projection_matrix(K, 320, 240, 0.05, 50.0)
+    assert P[0, 0] == pytest.approx(1.875) and P[0, 2] == pytest.approx(0.0) and P[3, 2] == -1.0
+
+
+def test_linear_depth_hand_values():
+    n, f = 0.1, 10.0
+    # window depth 0 is the near plane, 1 the cleared background; ndc 0 (window 0.5): 2 n f / (f + n)
+    out = linear_depth(np.array([0.0, 0.5, 1.0], np.float32), n, f)
+    assert out.tolist() == pytest.approx([0.1, 2 * n * f / (f + n), 0.0], rel=1e-6)
+
+
+@pytest.fixture(scope="module")
+def raw():
+    r = get_renderer()
+    box = trimesh.creation.box((1.0, 1.0, 1.0))
+    r.add_model("depth-gl-box", [box])
+    r.render("depth-gl-box", make_transform(np.eye(3), [0, 0, 4.0]), k_matrix(100, 100, 31.5, 31.5), 64, 64, color=False)
+    if r._raw is None:
+        pytest.skip("no raw GL depth path on this machine")
+    return r
+
+
+def test_a_cube_face_on_is_where_and_as_far_as_geometry_says(raw):
+    # unit cube 4 m away, face-on: the front face at 3.5 m; its image is f * 1 / 3.5 px wide
+    K = k_matrix(350.0, 350.0, 99.5, 79.5)
+    depth = raw._raw.render("depth-gl-box", make_transform(np.eye(3), [0.0, 0.0, 4.0]), K, 200, 160)
+    assert depth[80, 100] == pytest.approx(3.5, abs=1e-3)
+    fg = depth > 0
+    ys, xs = np.nonzero(fg)
+    assert xs.mean() == pytest.approx(99.5, abs=0.05) and ys.mean() == pytest.approx(79.5, abs=0.05)
+    assert fg[80].sum() == 100  # 350 / 3.5 = 100 px wide, sampled at pixel centres
+    assert depth[0, 0] == 0.0
+
+
+def test_raw_and_pyrender_silhouettes_agree_and_colour_still_renders(raw):
+    R = view_rotation(30, 20, 5)
+    T = make_transform(R, [0.03, -0.02, 3.0])
+    K = k_matrix(500.0, 500.0, 199.5, 149.5)
+    d_raw = raw.render("depth-gl-box", T, K, 400, 300, color=False)[1]
+    raw_saved, raw._raw = raw._raw, None  # the same call through pyrender's depth-only pass
+    try:
+        d_pr = raw.render("depth-gl-box", T, K, 400, 300, color=False)[1]
+    finally:
+        raw._raw = raw_saved
+    a, b = d_raw > 0, d_pr > 0
+    assert (a & b).sum() / (a | b).sum() > 0.99
+    both = a & b
+    assert np.median(np.abs(d_raw[both] - d_pr[both])) < 1e-3
+    rgb, depth = raw.render("depth-gl-box", T, K, 400, 300, color=True)  # the pyrender context after raw GL
+    assert rgb[depth > 0].mean() > 20 and ((depth > 0) ^ b).sum() < 0.02 * b.sum()
+
+
+def test_back_faces_are_culled_as_pyrender_does(raw):
+    # one triangle facing +z (counter-clockwise seen from +z): seen from +z it is drawn, from -z not
+    tri = trimesh.Trimesh([[-0.5, -0.5, 0], [0.5, -0.5, 0], [0, 0.5, 0]], [[0, 1, 2]], process=False)
+    raw.add_model("depth-gl-tri", [tri])
+    K = k_matrix(100.0, 100.0, 31.5, 31.5)
+    facing = make_transform(np.diag([1.0, -1.0, -1.0]), [0, 0, 3.0])  # camera on +z looking down -z
+    away = make_transform(np.eye(3), [0, 0, 3.0])  # camera on -z looking at its back
+    for T, visible in ((facing, True), (away, False)):
+        d_raw = raw.render("depth-gl-tri", T, K, 64, 64, color=False)[1]
+        saved, raw._raw = raw._raw, None
+        try:
+            d_pr = raw.render("depth-gl-tri", T, K, 64, 64, color=False)[1]
+        finally:
+            raw._raw = saved
+        assert (d_raw > 0).any() == visible == (d_pr > 0).any()
