@@ -28,19 +28,13 @@ void main() { }
 
 
 def projection_matrix(K: np.ndarray, width: int, height: int, znear: float, zfar: float) -> np.ndarray:
-    """OpenGL projection of OpenCV intrinsics K (pixel (0, 0) = centre of the top-left pixel), the
-    matrix pyrender.IntrinsicsCamera(fx, fy, cx + 0.5, cy + 0.5).get_projection_matrix gives."""
-    fx, fy = K[0, 0], K[1, 1]
-    cx, cy = K[0, 2] + 0.5, K[1, 2] + 0.5
-    P = np.zeros((4, 4))
-    P[0, 0] = 2.0 * fx / width
-    P[1, 1] = 2.0 * fy / height
-    P[0, 2] = 1.0 - 2.0 * cx / width
-    P[1, 2] = 2.0 * cy / height - 1.0
-    P[3, 2] = -1.0
-    P[2, 2] = (zfar + znear) / (znear - zfar)
-    P[2, 3] = 2.0 * zfar * znear / (znear - zfar)
-    return P
+    """OpenGL projection of OpenCV intrinsics K (pixel (0, 0) = centre of the top-left pixel):
+    pyrender's own IntrinsicsCamera matrix, with its cx, cy in GL pixel units (+0.5), as
+    cad_store.render passes them."""
+    from pyrender import IntrinsicsCamera
+
+    cam = IntrinsicsCamera(K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5, znear=znear, zfar=zfar)
+    return cam.get_projection_matrix(width, height)
 
 
 def linear_depth(buf: np.ndarray, znear: float, zfar: float) -> np.ndarray:
@@ -68,7 +62,7 @@ class DepthRenderer:
         self._gl = GL
         self._program = self._link()
         self._mvp = GL.glGetUniformLocation(self._program, "mvp")
-        self._models: dict[str, tuple[int, int]] = {}  # key -> (VAO, index count)
+        self._models: dict[str, tuple[int, int, int, int]] = {}  # key -> (VAO, VBO, EBO, index count)
         self._fbo = None
         self._size = (0, 0)
 
@@ -126,10 +120,16 @@ class DepthRenderer:
         GL.glEnableVertexAttribArray(0)
         GL.glVertexAttribPointer(0, 3, GL.GL_FLOAT, GL.GL_FALSE, 0, ctypes.c_void_p(0))
         GL.glBindVertexArray(0)
-        self._models[key] = (vao, int(f.size))
+        self._models[key] = (vao, vbo, ebo, int(f.size))
 
     def drop_model(self, key: str) -> None:
-        self._models.pop(key, None)  # the GL objects stay with the context (a handful of bytes)
+        if key not in self._models:
+            return
+        GL = self._gl
+        vao, vbo, ebo, _ = self._models.pop(key)
+        self._platform.make_current()
+        GL.glDeleteVertexArrays(1, [vao])
+        GL.glDeleteBuffers(2, [vbo, ebo])
 
     def render(self, key: str, T_cam_from_canon: np.ndarray, K: np.ndarray, width: int, height: int,
                znear: float = 0.01, zfar: float = 1000.0) -> np.ndarray:
@@ -137,7 +137,7 @@ class DepthRenderer:
         GL = self._gl
         self._platform.make_current()
         self._framebuffer(width, height)
-        vao, n = self._models[key]
+        vao, _, _, n = self._models[key]
         # camera: OpenCV (x right, y down, z forward) -> OpenGL (y up, z backward)
         V = np.diag([1.0, -1.0, -1.0, 1.0]) @ np.asarray(T_cam_from_canon, np.float64)
         mvp = (projection_matrix(K, width, height, znear, zfar) @ V).astype(np.float32)

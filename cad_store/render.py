@@ -100,12 +100,20 @@ class Renderer:
         light = scene.add(pr.DirectionalLight())
         self._scenes[key] = (scene, cam, light)
         # depth-only renders need no materials: all parts as one plain mesh, one draw call
-        # (refinement renders a model ~40 times per placement; models have up to dozens of parts)
+        # (refinement renders a model ~50 times per photo; models have up to dozens of parts)
         merged = trimesh.util.concatenate([trimesh.Trimesh(p.vertices, p.faces, process=False) for p in parts])
-        depth_scene = pr.Scene(bg_color=[0, 0, 0, 0])
-        depth_scene.add(pr.Mesh.from_trimesh(merged, smooth=False))
-        self._depth_scenes[key] = (depth_scene, depth_scene.add(pr.IntrinsicsCamera(1.0, 1.0, 0.0, 0.0)))
         self._merged[key] = (np.asarray(merged.vertices), np.asarray(merged.faces))
+
+    def _depth_scene(self, key: str) -> tuple:
+        """pyrender's scene of the merged mesh, built on first use (only without the raw path)."""
+        if key not in self._depth_scenes:
+            import trimesh
+
+            pr = self._pyrender
+            scene = pr.Scene(bg_color=[0, 0, 0, 0])
+            scene.add(pr.Mesh.from_trimesh(trimesh.Trimesh(*self._merged[key], process=False), smooth=False))
+            self._depth_scenes[key] = (scene, scene.add(pr.IntrinsicsCamera(1.0, 1.0, 0.0, 0.0)))
+        return self._depth_scenes[key]
 
     def drop_model(self, key: str) -> None:
         self._scenes.pop(key, None)
@@ -135,7 +143,7 @@ class Renderer:
                     self._raw.add_model(key, *self._merged[key])
                 return None, self._raw.render(key, T_cam_from_canon, K, width, height, znear, zfar)
             if not color:
-                scene, cam_node = self._depth_scenes[key]
+                scene, cam_node = self._depth_scene(key)
             # pyrender's IntrinsicsCamera measures cx, cy in GL pixel units (pixel centres at +0.5).
             cam = cam_node.camera
             cam.fx, cam.fy, cam.cx, cam.cy = K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5

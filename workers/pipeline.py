@@ -26,7 +26,7 @@ from workers.stages.detect import Detector, Instance, make_detector, mask_iou
 from workers.stages.fit import FitResult
 from workers.stages.place import Placement, Placer, facing, to_original, virtual_rotation
 from workers.stages.pose import RotationHypothesis, estimate_rotation
-from workers.stages.rerank import logit, probability, rerank
+from workers.stages.rerank import APPEARANCE, logit, probability, rerank
 from workers.stages.retrieve import CandidateScore, category_evidence, make_query, retrieve
 
 MODEL_VERSIONS = {"pose": "silhouette-search-1"}
@@ -324,7 +324,7 @@ class Pipeline:
         placed, fit = placer.polish(chosen)
         timings["fit"] += _ms(t0)
         best = replace(best, view=placed.view, inplane=placed.inplane, refined_iou=placed.refined_iou,
-                       ncc=placed.ncc, colour=placed.colour, lab=placed.lab, hog=placed.hog, hist=placed.hist)
+                       **{k: getattr(placed, k) for k in APPEARANCE})
         fit = replace(fit, T_cam_from_canon=facing(fit.T_cam_from_canon, model.symmetry))
         alternatives = [(c, replace(f, T_cam_from_canon=facing(f.T_cam_from_canon, self.cache.models[c.cad_id].symmetry)))
                         for c, f in sorted(alternatives, key=lambda a: -logit(a[0], w))]

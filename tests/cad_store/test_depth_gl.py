@@ -82,3 +82,13 @@ def test_back_faces_are_culled_as_pyrender_does(raw):
         finally:
             raw._raw = saved
         assert (d_raw > 0).any() == visible == (d_pr > 0).any()
+
+
+def test_a_dropped_model_frees_its_buffers_and_can_come_back(raw):
+    K = k_matrix(100.0, 100.0, 31.5, 31.5)
+    T = make_transform(np.eye(3), [0, 0, 4.0])
+    before = raw.render("depth-gl-box", T, K, 64, 64, color=False)[1]
+    raw._raw.drop_model("depth-gl-box")
+    assert not raw._raw.has_model("depth-gl-box")
+    again = raw.render("depth-gl-box", T, K, 64, 64, color=False)[1]  # re-registered from the merged mesh
+    np.testing.assert_array_equal(before, again)

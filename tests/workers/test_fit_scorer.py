@@ -70,6 +70,13 @@ def test_fit_picks_the_feature_that_separates_and_calibrates():
     assert np.mean(conf) == pytest.approx(50 / 60, abs=0.05)
 
 
+def test_rows_of_an_older_scorer_are_refused():
+    stale = _cand("a", 0.9, 0.5)
+    del stale["hog"]
+    with pytest.raises(ValueError, match="hog"):
+        top1([{"truth": "a", "candidates": [stale]}], np.ones(9), 1)
+
+
 def test_parse_overrides_types_and_errors():
     o = parse_overrides(["refine=false", "rerank_top=2", "neighbour_radius=0", "fused_weights=[1, 2, 3, 4, 5, 6, 7]"])
     assert o == {"refine": False, "rerank_top": 2, "neighbour_radius": 0, "fused_weights": (1, 2, 3, 4, 5, 6, 7)}

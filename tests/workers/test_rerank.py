@@ -33,7 +33,7 @@ def test_shares_and_calibration_hand_values():
     q = log_shares([1.0, 0.0])  # softmax (e / (e + 1), 1 / (e + 1))
     assert np.exp(q) == pytest.approx([math.e / (math.e + 1), 1 / (math.e + 1)])
     # sigmoid(a z + b log q + c) with a = 1, b = 2, c = -1, z = 1, q = 1/2: sigmoid(-2 log 2) = 1/5
-    assert calibrated(1.0, math.log(0.5), (1.0, 2.0, -1.0)) == pytest.approx(0.2)
+    assert calibrated(1.0, math.log(0.5), (1.0, 2.0, -1.0, 0.0)) == pytest.approx(0.2)
     # with d = 1 / log 2 and two placed: + 1 -> sigmoid(1 - 2 log 2) = 1 / (1 + 4 / e)
     assert calibrated(1.0, math.log(0.5), (1.0, 2.0, -1.0, 1 / math.log(2)), 2) == pytest.approx(1 / (1 + 4 / math.e))
 
@@ -49,7 +49,7 @@ def test_rerank_places_the_top_candidates_and_lets_rendering_decide():
         calls.append(c.cad_id)
         return replace(c, refined_iou=refined[c.cad_id], ncc=0.2)
 
-    ranked = rerank(cands, place, W, top=2, calibration=(1.0, 1.0, -5.0))
+    ranked = rerank(cands, place, W, top=2, calibration=(1.0, 1.0, -5.0, 0.0))
     assert calls == ["a", "b"]  # the two best by the cheap score, nothing else rendered
     assert [c.cad_id for c in ranked] == ["b", "a", "c", "d"]  # b's render wins; c, d stay below
     assert ranked[0].fused > ranked[1].fused >= ranked[2].fused >= ranked[3].fused
@@ -69,7 +69,7 @@ def test_rerank_places_more_only_while_unsure():
             calls.append(c.cad_id)
             return replace(c, refined_iou=refined[c.cad_id])
 
-        return rerank(cands, place, W, top=2, calibration=(1.0, 1.0, -5.0), extend_top=4, extend_below=below), calls
+        return rerank(cands, place, W, top=2, calibration=(1.0, 1.0, -5.0, 0.0), extend_top=4, extend_below=below), calls
 
     # two placed; a near tie between a and b (shares ~1/2) -> confidence sigmoid(z_a + log q - 5) < 0.99
     ranked, calls = run(0.99)

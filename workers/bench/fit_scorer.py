@@ -23,7 +23,7 @@ import numpy as np
 from app.schemas import EstimateOptions, Intrinsics, Scorer
 from workers.bench.make import load_test_set
 from workers.config import DEFAULT_CONFIG
-from workers.stages.rerank import FEATURES, feature_vector, log_shares, logit, rerank
+from workers.stages.rerank import APPEARANCE, FEATURES, feature_vector, log_shares, logit, rerank
 from workers.stages.retrieve import CandidateScore
 
 ROWS_FILE = "fit-scorer-rows.json"
@@ -50,15 +50,18 @@ def collect(set_dir: Path, pipeline, limit: int | None = None) -> list[dict]:
 
 
 # what a row keeps of a candidate: the inputs of rerank.feature_vector, unplaced and placed
-ROW_FIELDS = ("cad_id", "inliers", "s_at", "rank_at", "sil_iou", "refined_iou", "ncc", "colour", "lab", "hog", "hist")
-_PLACED = ("refined_iou", "ncc", "colour", "lab", "hog", "hist")
+_PLACED = ("refined_iou", *APPEARANCE)
+ROW_FIELDS = ("cad_id", "inliers", "s_at", "rank_at", "sil_iou", *_PLACED)
 
 
 def _candidates(im: dict) -> tuple[list[CandidateScore], dict]:
     """A row's candidates as the worker holds them before placing, and what placing gives each."""
     unplaced = [CandidateScore(c["cad_id"], "", c["cad_id"], 0, 0.0, c["inliers"], c["s_at"], c["rank_at"], None,
                                sil_iou=c["sil_iou"]) for c in im["candidates"]]
-    placed = {c["cad_id"]: {k: c.get(k, 0.0) for k in _PLACED} for c in im["candidates"]}
+    missing = set(ROW_FIELDS) - set(im["candidates"][0]) if im["candidates"] else set()
+    if missing:  # rows saved by an older scorer: refitting on them would treat the new features as 0
+        raise ValueError(f"fit-scorer rows lack {sorted(missing)}: collect them again (without --rows)")
+    placed = {c["cad_id"]: {k: c[k] for k in _PLACED} for c in im["candidates"]}
     return unplaced, placed
 
 
@@ -107,7 +110,7 @@ def choose(im: dict, w, top: int, calibration=None, extend_top: int = 0,
     logit) on a row -> (chosen candidate, its logit, its log share among the placed, how many
     were placed)."""
     unplaced, placed = _candidates(im)
-    cal = calibration if calibration is not None else (1.0, 0.0, 0.0)
+    cal = calibration if calibration is not None else (1.0, 0.0, 0.0, 0.0)
     ranked = rerank(unplaced, lambda c: replace(c, **placed[c.cad_id]), w, top, cal, extend_top, extend_below)
     n = sum(c.refined_iou is not None for c in ranked)
     z = np.array([logit(c, w) for c in ranked[:n]])

@@ -70,7 +70,9 @@ class Placer:
             T = refine_pose(render, T, K_crop, self.crop.target, max_renders=cfg.rerank_renders,
                             rot_step_deg=cfg.refine_rot_step_deg).T_cam_from_canon
         rgb, depth = self.renderer.render(c.cad_id, T, K_crop, cfg.refine_size, cfg.refine_size)
-        iou = mask_iou(depth > 0, self.crop.target)  # the colour render's depth: no extra render
+        # the colour render's depth: no extra render (sampled ~0.4 px off the raw depth path's pixel
+        # centres; the fused weights are fitted on exactly this value)
+        iou = mask_iou(depth > 0, self.crop.target)
         looks = appearance_scores(self.crop.photo, Appearance.of(rgb), self.crop.target, depth > 0)
         return (replace(c, start=name, refined_iou=iou, **looks._asdict()),
                 replace(fit, T_cam_from_canon=T))

@@ -58,24 +58,27 @@ def sigmoid(x: float) -> float:
 
 def calibrated(z: float, log_share: float, calibration, n_placed: int = 1) -> float:
     """The probability that a candidate with logit z, softmax share exp(log_share) among the
-    n_placed candidates placed is right: sigmoid(a z + b log q + c + d log n) (Platt scaling on
-    three inputs; a share among ten placed means more than the same share among four)."""
-    a, b, c, *d = calibration
-    return sigmoid(a * z + b * log_share + c + (d[0] * math.log(max(n_placed, 1)) if d else 0.0))
+    n_placed candidates placed is right: sigmoid(a z + b log q + c + d log n), calibration =
+    (a, b, c, d) (Platt scaling on three inputs; a share among ten placed means more than the
+    same share among four)."""
+    a, b, c, d = calibration
+    return sigmoid(a * z + b * log_share + c + d * math.log(max(n_placed, 1)))
 
 
-def probability(c: CandidateScore, weights, calibration=(1.0, 0.0, 0.0), placed: bool = True,
-                log_share: float = 0.0, n_placed: int = 1) -> float:
-    """The calibrated probability that c is right (log_share 0: the only candidate placed)."""
-    return calibrated(logit(c, weights, placed), log_share, calibration, n_placed)
+def probability(c: CandidateScore, weights, calibration, placed: bool = True) -> float:
+    """The calibrated probability that c is right when it is the only candidate placed (outside
+    rerank, which knows each one's share)."""
+    return calibrated(logit(c, weights, placed), 0.0, calibration)
 
 
 def _scored(placed: list[CandidateScore], weights, calibration) -> tuple[list[CandidateScore], np.ndarray]:
     """Placed candidates best first, each with its calibrated probability; and their logits."""
-    placed = sorted(placed, key=lambda c: -logit(c, weights))
     z = np.array([logit(c, weights) for c in placed])
+    order = np.argsort(-z, kind="stable")
+    z = z[order]
     shares = log_shares(z) if len(z) else z
-    return [replace(c, fused=calibrated(zc, q, calibration, len(z))) for c, zc, q in zip(placed, z, shares)], z
+    return [replace(placed[j], fused=calibrated(zc, q, calibration, len(z)))
+            for j, zc, q in zip(order, z, shares)], z
 
 
 def rerank(
@@ -83,7 +86,7 @@ def rerank(
     place: Callable[[CandidateScore], CandidateScore],
     weights,
     top: int,
-    calibration=(1.0, 0.0, 0.0),
+    calibration=(1.0, 0.0, 0.0, 0.0),
     extend_top: int = 0,
     extend_below: float = 0.0,
 ) -> list[CandidateScore]:
