@@ -1,4 +1,4 @@
-"""Depth-only renders in raw OpenGL: the silhouettes of placement and refinement, ~4x cheaper.
+"""Depth-only renders in raw OpenGL: the silhouettes of placement and refinement, about 2x cheaper.
 
 pyrender spends ~1.8 ms on a 112 px depth render, mostly fixed cost: Python per draw, and a
 4x multisampled framebuffer (hard-coded) that is resolved by a blit before the read. A silhouette
