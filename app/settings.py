@@ -40,7 +40,7 @@ class Settings(BaseSettings):
     detector_weights: Path | None = Field(
         default=None, description="weights file of the detector (default for net: the shipped SegNet checkpoint)")
     detector_refine: bool = Field(
-        default=True, description="net: GrabCut re-segments each SegNet box (tighter masks, ~+45 ms per object)")
+        default=True, description="net: GrabCut, started from each SegNet mask, re-segments it (tighter masks, ~+30 ms per object)")
     pose_weights: Path | None = Field(
         default=None, description="rotation network weights (default: the shipped PoseNet checkpoint, if present)")
     # Service and queue.

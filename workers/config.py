@@ -71,15 +71,17 @@ class PipelineConfig:
         return "pc-" + hashlib.sha256(blob.encode()).hexdigest()[:10]
 
 
-def parse_overrides(pairs: list[str]) -> dict:
-    """["refine=false", "rerank_top=2", "fused_weights=[...]"] -> typed PipelineConfig overrides
-    (benchmark ablations); values are JSON, unknown fields are an error."""
-    fields = asdict(PipelineConfig())
+def parse_overrides(pairs: list[str], of=None) -> dict:
+    """["refine=false", "rerank_top=2", "fused_weights=[...]"] -> typed overrides of the dataclass
+    `of` (default PipelineConfig; benchmark ablations, training scene parameters); values are
+    JSON, unknown fields are an error."""
+    of = of or PipelineConfig
+    fields = asdict(of())
     out = {}
     for pair in pairs:
         key, _, value = pair.partition("=")
         if key not in fields:
-            raise ValueError(f"no PipelineConfig field '{key}'")
+            raise ValueError(f"no {of.__name__} field '{key}'")
         v = json.loads(value) if value not in ("true", "false") else value == "true"
         out[key] = tuple(v) if isinstance(fields[key], tuple) else type(fields[key])(v)
     return out

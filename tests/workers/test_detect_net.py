@@ -83,3 +83,28 @@ def test_wrong_weights_file_is_refused(tmp_path):
         NetDetector(path)
     with pytest.raises(FileNotFoundError):
         NetDetector(tmp_path / "missing.safetensors")
+
+
+def test_seeded_grabcut_tightens_segnets_masks(env):
+    """mask_refine on real renders: SegNet's own masks get closer to the true silhouette; an
+    empty mask stays empty; no mask means GrabCut starts from the box alone and stays inside it."""
+    from workers.stages.mask_refine import SeededGrabCut, refine_mask
+
+    catalog, names, det = env
+    before, after = [], []
+    for seed, (name, a, e, i, _) in enumerate(CASES):
+        scene = render_scene(catalog, names[name], a, e, i, seed=seed)
+        best = max(det.detect(scene.rgb, max_objects=3), key=lambda f: _iou(f.mask, scene.mask))
+        refined = refine_mask(scene.rgb, best.mask)
+        assert refined.shape == scene.mask.shape and refined.dtype == bool
+        before.append(_iou(best.mask, scene.mask))
+        after.append(_iou(refined, scene.mask))
+    assert np.mean(after) > np.mean(before) + 0.03, (before, after)
+    scene = render_scene(catalog, names[CASES[1][0]], *CASES[1][1:4], seed=1)
+    assert not refine_mask(scene.rgb, np.zeros(scene.mask.shape, bool)).any()
+    ys, xs = np.nonzero(scene.mask)
+    box = (xs.min() + 10.0, ys.min() + 10.0, xs.max() - 10.0, ys.max() - 10.0)  # cuts the object
+    box_only = refine_mask(scene.rgb, None, SeededGrabCut(enlarge=0, slack=0), box=box)
+    ys, xs = np.nonzero(box_only)
+    assert len(xs) > 0.5 * (box[2] - box[0]) * (box[3] - box[1])
+    assert xs.min() >= box[0] and xs.max() <= box[2] and ys.min() >= box[1] and ys.max() <= box[3]

@@ -277,7 +277,7 @@ def rank_score(f: dict[str, float], cfg: DetectConfig = DEFAULT_CONFIG) -> float
 # ----------------------------------------------------------------------------- segmentation
 
 
-def _grabcut_in_box(rgb, box, prior, prior_scale, cfg: DetectConfig, slack: float) -> np.ndarray:
+def grabcut_in_box(rgb, box, prior, prior_scale, cfg: DetectConfig, slack: float) -> np.ndarray:
     """GrabCut around box (x0, y0, x1, y1 float, work px with pixel i spanning [i, i + 1)) on a crop
     resized to long side cfg.grabcut_side. Inside the box: probable foreground (probable background
     where the prior map, (h, w) float32 at prior_scale of the work image, is low); within `slack` x box
@@ -312,6 +312,7 @@ def _grabcut_in_box(rgb, box, prior, prior_scale, cfg: DetectConfig, slack: floa
         gc[:, [0, -1]] = cv2.GC_PR_BGD
     bgm, fgm = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
     try:
+        cv2.setRNGSeed(0)  # its k-means start draws from OpenCV's thread RNG: one photo, one mask
         cv2.grabCut(small, gc, None, bgm, fgm, cfg.grabcut_iters, cv2.GC_INIT_WITH_MASK)
     except cv2.error:
         gc = np.where(inside, cv2.GC_PR_FGD, cv2.GC_BGD).astype(np.uint8)
@@ -381,7 +382,7 @@ def segment_in_box(rgb: np.ndarray, box, p: Proposals, cfg: DetectConfig = DEFAU
     p: this image's proposal maps (compute them once per image when segmenting several boxes)."""
     x0, y0, x1, y1 = box
     prior = p.maps["avg"] if cfg.hint_use_prior else None
-    return clean_mask(_grabcut_in_box(rgb, (x0 + 0.5, y0 + 0.5, x1 + 0.5, y1 + 0.5), prior, p.scale, cfg,
+    return clean_mask(grabcut_in_box(rgb, (x0 + 0.5, y0 + 0.5, x1 + 0.5, y1 + 0.5), prior, p.scale, cfg,
                                       cfg.hint_slack), cfg)
 
 
@@ -420,7 +421,7 @@ def detect(rgb: np.ndarray, max_objects: int = 1, hint_bbox=None, config: Detect
             continue
         kept_boxes.append(b)
         box = tuple(v / p.scale for v in b)  # work px, pixel i spanning [i, i + 1)
-        mask = clean_mask(_grabcut_in_box(rgb, box, p.maps["avg"], p.scale, cfg, cfg.box_slack), cfg)
+        mask = clean_mask(grabcut_in_box(rgb, box, p.maps["avg"], p.scale, cfg, cfg.box_slack), cfg)
         for other in out:
             mask &= ~other.mask
         bb = mask_bbox(mask)

@@ -5,12 +5,13 @@ sides multiples of 4) and padded to multiples of 32; instances are decoded at 1/
 (Panoptic-DeepLab grouping) and their masks upsampled to the work image (foreground probability
 bilinearly, so outlines are smooth).
 
-SegNet finds the objects and names their category; GrabCut (the classical detector's, at low
-resolution) then re-segments each box it found (``refine_grabcut``, CADPOSE_DETECTOR_REFINE): its
-masks hug thin parts better (median mask IoU 0.83 -> 0.89 on the yardstick, end-to-end top-1
-+10 points, ~45 ms per object). With a client box, GrabCut segments inside that box and SegNet,
-run on the box plus half its size on every side (a tight crop makes the object larger than any
-in training), still gives the category.
+SegNet finds the objects and names their category; GrabCut then re-segments each of them
+(``refine_grabcut``, CADPOSE_DETECTOR_REFINE), started from SegNet's own mask
+(workers/stages/mask_refine.py): its masks follow the photo's edges and thin parts (median mask
+IoU 0.83 -> 0.91 on the yardstick, ~25 ms per object). With a client box, GrabCut segments inside
+that box, started from the box alone (SegNet's masks of such crops are worse seeds, measured), and
+SegNet, run on the box plus half its size on every side (a tight crop makes the object larger
+than any in training), still gives the category.
 """
 from __future__ import annotations
 
@@ -25,7 +26,7 @@ from workers.nets.segnet import SegNet, SegNetConfig
 from workers.nets.segnet_codec import DecodeParams, decode
 from workers.nets.weights import SHIPPED_DIR, load_network
 from workers.stages.detect import Instance, clip_hint, check_rgb
-from workers.stages.detect_classical import proposal_maps, segment_in_box
+from workers.stages.mask_refine import SeededGrabCut, refine_mask
 
 def default_weights() -> Path:
     return SHIPPED_DIR / "segnet-v1.safetensors"
@@ -39,9 +40,11 @@ class NetDetector:
         self.params = params
         self.hint_margin = hint_margin
         self.hint_grabcut = hint_grabcut  # client box: GrabCut's mask inside it (measured tighter), SegNet's category
-        self.refine_grabcut = refine_grabcut  # no box: GrabCut re-segments each SegNet box (tighter, +~45 ms each)
+        self.refine_grabcut = refine_grabcut  # no box: GrabCut seeded by each SegNet mask (tighter, +~25 ms each)
+        self.refine_params = SeededGrabCut()
+        self.hint_params = SeededGrabCut(enlarge=0.0, slack=0.0, iters=3)  # outside the client's box is background
         self.categories = list(self.config.categories)
-        self.version = f"{self.config.version}-{Path(weights).stem}" + ("+grabcut" if refine_grabcut else "")
+        self.version = f"{self.config.version}-{Path(weights).stem}" + ("+grabcut-seeded" if refine_grabcut else "")
 
     # -- one forward pass ----------------------------------------------------------------------
     def _run(self, rgb: np.ndarray) -> list:
@@ -79,15 +82,12 @@ class NetDetector:
         return Instance(bbox=bb, mask=mask, score=d.score, category=max(probs, key=probs.get) if probs else None,
                         category_probs=probs)
 
-    def _grabcut(self, rgb: np.ndarray, inst: Instance, maps, box=None, enlarge: float = 0.0) -> Instance:
-        """inst with its mask re-segmented by GrabCut inside `box` (default: inst's box, enlarged by
-        `enlarge` about its centre); SegNet's score and category are kept. maps: proposal_maps(rgb)."""
-        H, W = rgb.shape[:2]
-        x0, y0, x1, y1 = box or inst.bbox
-        dx, dy = (x1 - x0) * enlarge / 2, (y1 - y0) * enlarge / 2
-        clipped = clip_hint((x0 - dx, y0 - dy, x1 + dx, y1 + dy), W, H)
-        mask = segment_in_box(rgb, clipped, maps)
-        return Instance(bbox=mask_bbox(mask) or clipped, mask=mask, score=inst.score, category=inst.category,
+    def _refined(self, rgb: np.ndarray, inst: Instance, box=None, params: SeededGrabCut | None = None,
+                 seeded: bool = True) -> Instance:
+        """inst with its mask re-segmented by GrabCut (mask_refine), seeded from SegNet's mask or
+        from the box alone, in `box` when given (the client's); SegNet's score and category are kept."""
+        mask = refine_mask(rgb, inst.mask if seeded else None, params or self.refine_params, box=box)
+        return Instance(bbox=mask_bbox(mask) or box or inst.bbox, mask=mask, score=inst.score, category=inst.category,
                         category_probs=inst.category_probs)
 
     # -- the Detector interface ----------------------------------------------------------------
@@ -97,10 +97,9 @@ class NetDetector:
         if hint_bbox is None:
             out = [self._instance(d) for d in self._run(rgb)]
             out = [i for i in out if i is not None][: max(1, int(max_objects))]
-            if not self.refine_grabcut or not out:
+            if not self.refine_grabcut:
                 return out
-            maps = proposal_maps(rgb)  # once per image, shared by every box
-            return [self._grabcut(rgb, i, maps, enlarge=0.05) for i in out]
+            return [self._refined(rgb, i) for i in out]
         x0, y0, x1, y1 = clip_hint(hint_bbox, W, H)
         m = self.hint_margin * max(x1 - x0, y1 - y0)
         cx0, cy0 = int(max(0, np.floor(x0 - m))), int(max(0, np.floor(y0 - m)))
@@ -111,9 +110,9 @@ class NetDetector:
             inst = self._instance(d, (cx0, cy0), (H, W), (x0, y0, x1, y1))
             if inst is not None and inst.mask.sum() > best_px:
                 best, best_px = inst, int(inst.mask.sum())
-        if self.hint_grabcut:
+        if self.hint_grabcut:  # from the client's box alone: SegNet's masks of crops are measured worse seeds
             keep = best or Instance((x0, y0, x1, y1), np.zeros((H, W), bool), 0.0)
-            return [self._grabcut(rgb, keep, proposal_maps(rgb), box=(x0, y0, x1, y1))]
+            return [self._refined(rgb, keep, (x0, y0, x1, y1), self.hint_params, seeded=False)]
         if best is None:  # nothing segmented inside the client's box: keep the box itself
             box = np.zeros((H, W), bool)
             box[int(np.ceil(y0)):int(np.floor(y1)) + 1, int(np.ceil(x0)):int(np.floor(x1)) + 1] = True

@@ -35,6 +35,9 @@ class SceneParams:
     clutter_p: float = 0.6
     occluder_p: float = 0.3
     shadow_p: float = 0.6
+    truncate_p: float = 0.15  # an object may reach past the image border ...
+    truncate_slack: float = 0.3  # ... by up to this fraction of its size
+    near_p: float = 0.0  # a later object is placed next to an earlier one (boxes overlapping, as in make_multi)
 
 
 class BackgroundBank:
@@ -118,6 +121,20 @@ def _shadow(img: np.ndarray, box, rng: np.random.Generator) -> None:
     img *= (1 - sh)[..., None]
 
 
+def _near(anchor, w: int, h: int, W: int, H: int, rng: np.random.Generator, fallback) -> tuple[int, int]:
+    """Top-left corner of a w x h sprite whose centre lies next to the anchor box (x, y, w, h):
+    centre distance 0.35-0.85 x the two sizes' mean, like the multi-object yardstick, so the two
+    overlap partly. The centre stays inside the image; fallback when 12 draws miss."""
+    ax, ay, aw, ah = anchor
+    for _ in range(12):
+        ang = rng.uniform(0, 2 * math.pi)
+        r = rng.uniform(0.35, 0.85) * (max(aw, ah) + max(w, h)) / 2
+        u, v = ax + aw / 2 + r * math.cos(ang), ay + ah / 2 + r * math.sin(ang)
+        if 0 <= u < W and 0 <= v < H:
+            return int(round(u - w / 2)), int(round(v - h / 2))
+    return fallback
+
+
 def make_scene(sprites: list[SpriteSet], categories: list[str], bank: BackgroundBank,
                rng: np.random.Generator, p: SceneParams = SceneParams()):
     """-> (image (H, W, 3) uint8 RGB, instances (H, W) int32, semantic (H, W) uint8, records)."""
@@ -131,7 +148,7 @@ def make_scene(sprites: list[SpriteSet], categories: list[str], bank: Background
     cats = sorted(by_cat)
     n = int(rng.choice(len(p.n_objects_p), p=np.asarray(p.n_objects_p) / sum(p.n_objects_p)))
     inst = np.zeros((H, W), np.int32)
-    placed = []
+    placed, boxes = [], []
     for k in range(1, n + 1):
         s = by_cat[cats[int(rng.integers(len(cats)))]]
         s = s[int(rng.integers(len(s)))]
@@ -142,9 +159,12 @@ def make_scene(sprites: list[SpriteSet], categories: list[str], bank: Background
         angle = float(np.clip(rng.normal(0, 6), -20, 20) if rng.random() < 0.9 else rng.uniform(-45, 45))
         r = _rotate_rgba(spr, scale, angle)
         h, w = r.shape[:2]
-        slack = 0.3 if rng.random() < 0.15 else 0.0  # sometimes cut by the image border
+        slack = p.truncate_slack if rng.random() < p.truncate_p else 0.0  # sometimes cut by the image border
         x = int(rng.integers(int(-slack * w), max(int(-slack * w) + 1, W - w + int(slack * w) + 1)))
         y = int(rng.integers(int(-slack * h), max(int(-slack * h) + 1, H - h + int(slack * h) + 1)))
+        if boxes and p.near_p > 0 and rng.random() < p.near_p:  # no draw at 0: v1's scenes unchanged
+            x, y = _near(boxes[int(rng.integers(len(boxes)))], w, h, W, H, rng, (x, y))
+        boxes.append((x, y, w, h))
         xs0, ys0, xs1, ys1 = max(0, x), max(0, y), min(W, x + w), min(H, y + h)
         if xs1 <= xs0 or ys1 <= ys0:
             continue
