@@ -93,3 +93,26 @@ def test_config_is_frozen_and_versioned():
     with pytest.raises(Exception):
         DEFAULT_CONFIG.min_score = 0.5  # type: ignore[misc]
     assert {n for n, *_ in DEFAULT_CONFIG.rank_weights} >= {"ss", "cc", "log_area", "touch"}
+
+
+def test_clean_mask_in_a_window_equals_the_whole_photo():
+    """clean_mask works in the mask's box plus a margin; the result must be what the same steps
+    give on the whole photo, also for masks touching the photo's edges, with holes and specks."""
+    import cv2
+
+    from workers.stages.detect_classical import DEFAULT_CONFIG, _clean_window, clean_mask
+
+    rng = np.random.default_rng(0)
+    for k in range(40):
+        H, W = int(rng.integers(60, 300)), int(rng.integers(60, 300))
+        m = np.zeros((H, W), np.uint8)
+        for _ in range(int(rng.integers(1, 5))):
+            c = (int(rng.integers(-20, W + 20)), int(rng.integers(-20, H + 20)))
+            cv2.ellipse(m, c, (int(rng.integers(3, 80)), int(rng.integers(3, 80))), float(rng.uniform(0, 180)), 0, 360, 1, -1)
+        m[rng.random((H, W)) < 0.01] ^= 1  # specks and pinholes
+        mask = m.astype(bool)
+        if not mask.any():
+            continue
+        r = max(1, int(round(0.004 * np.sqrt(mask.sum()) * 2)))
+        want = _clean_window(m.copy(), r, DEFAULT_CONFIG)
+        np.testing.assert_array_equal(clean_mask(mask), want, err_msg=f"case {k}")

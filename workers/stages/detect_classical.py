@@ -325,11 +325,23 @@ def grabcut_in_box(rgb, box, prior, prior_scale, cfg: DetectConfig, slack: float
 
 def clean_mask(mask: np.ndarray, cfg: DetectConfig = DEFAULT_CONFIG) -> np.ndarray:
     """Open/close, keep the main components, fill small holes; (H, W) bool -> (H, W) bool."""
-    m = mask.astype(np.uint8)
-    area = int(m.sum())
+    area = int(np.count_nonzero(mask))
     if area == 0:
         return mask
     r = max(1, int(round(0.004 * np.sqrt(area) * 2)))
+    # Work in the mask's box plus a margin of background wider than the closing reaches: the
+    # same result as on the whole photo, at a fraction of its cost.
+    ys, xs = np.nonzero(mask.any(1))[0], np.nonzero(mask.any(0))[0]
+    pad = 2 * r + 3
+    y0, y1 = max(0, ys[0] - pad), min(mask.shape[0], ys[-1] + pad + 1)
+    x0, x1 = max(0, xs[0] - pad), min(mask.shape[1], xs[-1] + pad + 1)
+    out = np.zeros(mask.shape, bool)
+    out[y0:y1, x0:x1] = _clean_window(mask[y0:y1, x0:x1].astype(np.uint8), r, cfg)
+    return out
+
+
+def _clean_window(m: np.ndarray, r: int, cfg: DetectConfig) -> np.ndarray:
+    """clean_mask's work on a uint8 window whose edges are background (or the photo's edges)."""
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
     m = cv2.morphologyEx(cv2.morphologyEx(m, cv2.MORPH_OPEN, k), cv2.MORPH_CLOSE, k)
     n, lab, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)

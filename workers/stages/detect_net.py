@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from cad_store.views import mask_bbox
+from workers.nets.inference import fast_cpu
 from workers.nets.segnet import SegNet, SegNetConfig
 from workers.nets.segnet_codec import DecodeParams, decode
 from workers.nets.weights import SHIPPED_DIR, load_network
@@ -37,6 +38,8 @@ class NetDetector:
                  hint_margin: float = 0.5, hint_grabcut: bool = True, refine_grabcut: bool = False):
         self.model, self.config = load_network(weights, "segnet", SegNetConfig, SegNet, device)
         self.device = next(self.model.parameters()).device
+        example = torch.rand(1, 3, 288, 384, generator=torch.Generator().manual_seed(0)) * 255
+        self.model = fast_cpu(self.model, example)  # BN folded, channels-last: ~2x on the CPU, same outputs
         self.params = params
         self.hint_margin = hint_margin
         self.hint_grabcut = hint_grabcut  # client box: GrabCut's mask inside it (measured tighter), SegNet's category

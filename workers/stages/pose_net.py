@@ -17,6 +17,7 @@ import torch
 
 from cad_store import bins
 from cad_store.views import bbox_crop
+from workers.nets.inference import fast_cpu
 from workers.nets.posenet import PoseNet, PoseNetConfig, decode_angles, mirror_average, top_bins
 from workers.nets.weights import SHIPPED_DIR, load_network
 
@@ -37,6 +38,8 @@ class PoseNetStage:
     def __init__(self, weights: str | Path, device: str = "auto"):
         self.model, self.config = load_network(weights, "posenet", PoseNetConfig, PoseNet, device)
         self.device = next(self.model.parameters()).device
+        n = self.config.input_size
+        self.model = fast_cpu(self.model, torch.rand(1, 3, n, n, generator=torch.Generator().manual_seed(0)) * 255)
         self.version = f"{self.config.version}-{self.config.variant}-{Path(weights).stem}"
 
     def predict(self, rgb: np.ndarray, bbox, top_k: int = 4, radius: int = 1, mirror: bool = False) -> ViewPrior:
