@@ -25,6 +25,49 @@ void main() { gl_Position = mvp * vec4(position, 1.0); }
 _FRAGMENT = """#version 330 core
 void main() { }
 """
+# Flat-shaded colour with pyrender's own shading of a vertex-coloured mesh (its mesh.frag): the
+# default material (metallic 0.2, roughness 0.8, white base), one directional light's
+# metallic-roughness BRDF plus ambient, times the vertex colour, gamma 1 / 2.2. No MSAA.
+_COLOUR_VERTEX = """#version 330 core
+layout(location = 0) in vec3 position;
+layout(location = 1) in vec3 normal;
+layout(location = 2) in vec3 colour;
+uniform mat4 mvp;
+uniform mat4 model_view;  // canonical -> camera (OpenCV)
+out vec3 v_normal;
+out vec3 v_position;
+out vec3 v_colour;
+void main() {
+    gl_Position = mvp * vec4(position, 1.0);
+    v_normal = mat3(model_view) * normal;
+    v_position = (model_view * vec4(position, 1.0)).xyz;
+    v_colour = colour;
+}
+"""
+_COLOUR_FRAGMENT = """#version 330 core
+in vec3 v_normal;
+in vec3 v_position;
+in vec3 v_colour;
+uniform vec3 to_light;  // unit vector towards the light, camera (OpenCV) frame
+uniform float intensity;
+uniform float ambient;
+out vec4 frag;
+const float PI = 3.141592653589793;
+void main() {
+    const float metallic = 0.2, roughness = 0.8;
+    vec3 n = normalize(v_normal), v = normalize(-v_position), l = to_light, h = normalize(l + v);
+    float nl = clamp(dot(n, l), 0.001, 1.0), nv = clamp(abs(dot(n, v)), 0.001, 1.0);
+    float nh = clamp(dot(n, h), 0.0, 1.0), vh = clamp(dot(v, h), 0.0, 1.0);
+    float c_diff = 0.96 * (1.0 - metallic), f0 = mix(0.04, 1.0, metallic);
+    float F = f0 + (1.0 - f0) * pow(clamp(1.0 - vh, 0.0, 1.0), 5.0);
+    float k = (roughness + 1.0) * (roughness + 1.0) / 8.0;
+    float G = nv / (nv * (1.0 - k) + k) * nl / (nl * (1.0 - k) + k);
+    float a2 = pow(roughness, 4.0), den = nh * nh * (a2 - 1.0) + 1.0;
+    float D = a2 / (PI * den * den);
+    float light = nl * intensity * ((1.0 - F) * c_diff / PI + F * G * D / (4.0 * nl * nv + 0.001)) + ambient;
+    frag = vec4(clamp(pow(v_colour * light, vec3(1.0 / 2.2)), 0.0, 1.0), 1.0);
+}
+"""
 
 
 def projection_matrix(K: np.ndarray, width: int, height: int, znear: float, zfar: float) -> np.ndarray:
@@ -60,16 +103,21 @@ class DepthRenderer:
         from OpenGL import GL
 
         self._gl = GL
-        self._program = self._link()
+        self._program = self._link(_VERTEX, _FRAGMENT)
         self._mvp = GL.glGetUniformLocation(self._program, "mvp")
         self._models: dict[str, tuple[int, int, int, int]] = {}  # key -> (VAO, VBO, EBO, index count)
         self._fbo = None
         self._size = (0, 0)
+        self._colour_program = self._link(_COLOUR_VERTEX, _COLOUR_FRAGMENT)
+        self._cu = {n: GL.glGetUniformLocation(self._colour_program, n) for n in ("mvp", "model_view", "to_light", "ambient", "intensity")}
+        self._colour_models: dict[str, tuple[int, int, int]] = {}  # key -> (VAO, VBO, vertex count)
+        self._cfbo = None
+        self._csize = (0, 0)
 
-    def _link(self) -> int:
+    def _link(self, vertex_src: str, fragment_src: str) -> int:
         GL = self._gl
         program = GL.glCreateProgram()
-        for kind, src in ((GL.GL_VERTEX_SHADER, _VERTEX), (GL.GL_FRAGMENT_SHADER, _FRAGMENT)):
+        for kind, src in ((GL.GL_VERTEX_SHADER, vertex_src), (GL.GL_FRAGMENT_SHADER, fragment_src)):
             sh = GL.glCreateShader(kind)
             GL.glShaderSource(sh, src)
             GL.glCompileShader(sh)
@@ -123,13 +171,96 @@ class DepthRenderer:
         self._models[key] = (vao, vbo, ebo, int(f.size))
 
     def drop_model(self, key: str) -> None:
-        if key not in self._models:
+        GL = self._gl
+        if key in self._models:
+            vao, vbo, ebo, _ = self._models.pop(key)
+            self._platform.make_current()
+            GL.glDeleteVertexArrays(1, [vao])
+            GL.glDeleteBuffers(2, [vbo, ebo])
+        if key in self._colour_models:
+            vao, vbo, _ = self._colour_models.pop(key)
+            self._platform.make_current()
+            GL.glDeleteVertexArrays(1, [vao])
+            GL.glDeleteBuffers(1, [vbo])
+
+    # -- flat colour ------------------------------------------------------------------------
+    def has_colour_model(self, key: str) -> bool:
+        return key in self._colour_models
+
+    def add_colour_model(self, key: str, positions: np.ndarray, normals: np.ndarray, colours: np.ndarray) -> None:
+        """Unshared triangle vertices (3N, 3) with their face's normal and colour (0..1 RGB)."""
+        if key in self._colour_models:
             return
         GL = self._gl
-        vao, vbo, ebo, _ = self._models.pop(key)
         self._platform.make_current()
-        GL.glDeleteVertexArrays(1, [vao])
-        GL.glDeleteBuffers(2, [vbo, ebo])
+        data = np.ascontiguousarray(np.hstack([positions, normals, colours]), np.float32)
+        vao = GL.glGenVertexArrays(1)
+        GL.glBindVertexArray(vao)
+        vbo = GL.glGenBuffers(1)
+        GL.glBindBuffer(GL.GL_ARRAY_BUFFER, vbo)
+        GL.glBufferData(GL.GL_ARRAY_BUFFER, data.nbytes, data, GL.GL_STATIC_DRAW)
+        for loc in range(3):
+            GL.glEnableVertexAttribArray(loc)
+            GL.glVertexAttribPointer(loc, 3, GL.GL_FLOAT, GL.GL_FALSE, 36, ctypes.c_void_p(12 * loc))
+        GL.glBindVertexArray(0)
+        self._colour_models[key] = (vao, vbo, int(len(data)))
+
+    def _colour_framebuffer(self, width: int, height: int) -> None:
+        GL = self._gl
+        if self._csize == (width, height):
+            return
+        if self._cfbo is not None:
+            GL.glDeleteFramebuffers(1, [self._cfbo])
+            GL.glDeleteRenderbuffers(2, self._crbs)
+        self._crbs = GL.glGenRenderbuffers(2)
+        GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, self._crbs[0])
+        GL.glRenderbufferStorage(GL.GL_RENDERBUFFER, GL.GL_RGBA8, width, height)
+        GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, self._crbs[1])
+        GL.glRenderbufferStorage(GL.GL_RENDERBUFFER, GL.GL_DEPTH_COMPONENT24, width, height)
+        self._cfbo = GL.glGenFramebuffers(1)
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self._cfbo)
+        GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_COLOR_ATTACHMENT0, GL.GL_RENDERBUFFER, self._crbs[0])
+        GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_DEPTH_ATTACHMENT, GL.GL_RENDERBUFFER, self._crbs[1])
+        if GL.glCheckFramebufferStatus(GL.GL_FRAMEBUFFER) != GL.GL_FRAMEBUFFER_COMPLETE:
+            raise RuntimeError("colour framebuffer incomplete")
+        self._csize = (width, height)
+
+    def render_colour(self, key: str, T_cam_from_canon: np.ndarray, K: np.ndarray, width: int, height: int,
+                      light_dir_cam=(0.0, 0.3, 1.0), ambient: float = 0.35, intensity: float = 3.0,
+                      znear: float = 0.01, zfar: float = 1000.0) -> tuple[np.ndarray, np.ndarray]:
+        """-> (rgb (height, width, 3) uint8, mask (height, width) bool). light_dir_cam: the
+        direction the light travels, camera (OpenCV) frame, as cad_store.render.Light."""
+        GL = self._gl
+        self._platform.make_current()
+        self._colour_framebuffer(width, height)
+        vao, _, n = self._colour_models[key]
+        T = np.asarray(T_cam_from_canon, np.float64)
+        V = np.diag([1.0, -1.0, -1.0, 1.0]) @ T
+        mvp = (projection_matrix(K, width, height, znear, zfar) @ V).astype(np.float32)
+        d = -np.asarray(light_dir_cam, np.float64)
+        d /= np.linalg.norm(d)
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self._cfbo)
+        GL.glViewport(0, 0, width, height)
+        GL.glEnable(GL.GL_DEPTH_TEST)
+        GL.glDepthFunc(GL.GL_LESS)
+        GL.glEnable(GL.GL_CULL_FACE)
+        GL.glCullFace(GL.GL_BACK)
+        GL.glFrontFace(GL.GL_CCW)
+        GL.glClearColor(0.0, 0.0, 0.0, 0.0)
+        GL.glClearDepth(1.0)
+        GL.glClear(GL.GL_COLOR_BUFFER_BIT | GL.GL_DEPTH_BUFFER_BIT)
+        GL.glUseProgram(self._colour_program)
+        GL.glUniformMatrix4fv(self._cu["mvp"], 1, GL.GL_TRUE, mvp)
+        GL.glUniformMatrix4fv(self._cu["model_view"], 1, GL.GL_TRUE, T.astype(np.float32))
+        GL.glUniform3f(self._cu["to_light"], *d.astype(np.float32))
+        GL.glUniform1f(self._cu["ambient"], float(ambient))
+        GL.glUniform1f(self._cu["intensity"], float(intensity))
+        GL.glBindVertexArray(vao)
+        GL.glDrawArrays(GL.GL_TRIANGLES, 0, n)
+        GL.glBindVertexArray(0)
+        buf = GL.glReadPixels(0, 0, width, height, GL.GL_RGBA, GL.GL_UNSIGNED_BYTE)
+        rgba = np.frombuffer(buf, np.uint8).reshape(height, width, 4)[::-1]
+        return np.ascontiguousarray(rgba[..., :3]), rgba[..., 3] > 0
 
     def render(self, key: str, T_cam_from_canon: np.ndarray, K: np.ndarray, width: int, height: int,
                znear: float = 0.01, zfar: float = 1000.0) -> np.ndarray:

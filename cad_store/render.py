@@ -5,8 +5,11 @@ drew it, and deleting a renderer breaks the others in the process — so there i
 OffscreenRenderer, resized as needed, and its meshes are kept by model key.
 
 Depth-only renders (silhouettes for placement and refinement) go through cad_store/depth_gl.py,
-raw OpenGL in a context of its own (~1 ms instead of ~1.8-2.3 ms, sampled at pixel centres);
-`CADPOSE_RAW_DEPTH=false` keeps them in pyrender. The render cache uses colour renders only.
+raw OpenGL in a context of its own (~1 ms instead of ~1.8-2.3 ms, sampled at pixel centres), and
+so do the colour renders that placed candidates are compared with (`render_flat`: pyrender's
+shading of vertex colours in one draw call, ~1.5 ms instead of 4-25 ms);
+`CADPOSE_RAW_DEPTH=false` keeps both in pyrender. The render cache, the overlays and the test
+sets use pyrender's colour renders.
 
 Camera convention in: OpenCV K (pixel (0, 0) = centre of the top-left pixel) and
 T_cam_from_canon (OpenCV camera). Out: rgb (H, W, 3) uint8 and depth (H, W) float32 metres
@@ -62,6 +65,7 @@ class Renderer:
         self._scenes: dict[str, tuple] = {}  # key -> (scene, camera node, light node)
         self._depth_scenes: dict[str, tuple] = {}  # key -> (merged-mesh scene, camera node)
         self._merged: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # key -> (vertices, faces) for depth_gl
+        self._parts: dict[str, list] = {}  # key -> trimesh parts, for the raw flat-colour mesh
         self._raw = None  # depth_gl.DepthRenderer, made with the pyrender context
         self._lock = threading.Lock()
 
@@ -103,6 +107,7 @@ class Renderer:
         # (refinement renders a model ~50 times per photo; models have up to dozens of parts)
         merged = trimesh.util.concatenate([trimesh.Trimesh(p.vertices, p.faces, process=False) for p in parts])
         self._merged[key] = (np.asarray(merged.vertices), np.asarray(merged.faces))
+        self._parts[key] = list(parts)
 
     def _depth_scene(self, key: str) -> tuple:
         """pyrender's scene of the merged mesh, built on first use (only without the raw path)."""
@@ -119,6 +124,7 @@ class Renderer:
         self._scenes.pop(key, None)
         self._depth_scenes.pop(key, None)
         self._merged.pop(key, None)
+        self._parts.pop(key, None)
         if self._raw is not None:
             self._raw.drop_model(key)
 
@@ -168,6 +174,55 @@ class Renderer:
                 return np.ascontiguousarray(rgb[..., :3]), depth.astype(np.float32)
             depth = renderer.render(scene, flags=pr.RenderFlags.DEPTH_ONLY)
             return None, depth.astype(np.float32)
+
+
+    def render_flat(self, key: str, T_cam_from_canon: np.ndarray, K: np.ndarray, width: int, height: int,
+                    light: Light = HEADLIGHT, supersample: int = 2) -> tuple[np.ndarray, np.ndarray]:
+        """A cheap colour render for comparing with a photo: (rgb (H, W, 3) uint8, mask (H, W) bool).
+        Raw GL (one draw call, pyrender's shading of vertex colours, ~1.5 ms against pyrender's
+        4-25 ms) when available, else pyrender's colour render and its depth > 0. supersample: the
+        raw render is drawn that many times larger and area-averaged (mask: coverage >= 1/2), in
+        place of pyrender's 4x multisampling (measured: tuning-set top-1 78.1 % at 1, 79.2 % at 2,
+        79.9 % with pyrender's renders; docs/BENCHMARKS.md)."""
+        with self._lock:
+            self._ensure(width, height)
+            if self._raw is not None:
+                if not self._raw.has_colour_model(key):
+                    self._raw.add_colour_model(key, *flat_colour_mesh(self._parts[key]))
+                s = max(1, int(supersample))
+                # pixel centres: x_big = s (x + 0.5) - 0.5
+                Ks = np.array([[K[0, 0] * s, 0.0, (K[0, 2] + 0.5) * s - 0.5], [0.0, K[1, 1] * s, (K[1, 2] + 0.5) * s - 0.5],
+                               [0.0, 0.0, 1.0]])
+                rgb, mask = self._raw.render_colour(key, T_cam_from_canon, Ks, width * s, height * s, light.direction_cam,
+                                                    light.ambient, light.intensity)
+                if s == 1:
+                    return rgb, mask
+                import cv2
+
+                rgb = cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA)
+                mask = cv2.resize(mask.astype(np.float32), (width, height), interpolation=cv2.INTER_AREA) >= 0.5
+                return rgb, mask
+        rgb, depth = self.render(key, T_cam_from_canon, K, width, height, color=True, light=light)
+        return rgb, depth > 0
+
+
+def flat_colour_mesh(parts) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """trimesh parts (vertex or face colours) -> unshared triangle vertices (3N, 3), each with its
+    face's normal (3N, 3) and its colour (3N, 3) in 0..1, as pyrender shades smooth=False meshes."""
+    pos, nrm, col = [], [], []
+    for p in parts:
+        tri = np.asarray(p.vertices)[np.asarray(p.faces)].reshape(-1, 3)
+        pos.append(tri)
+        nrm.append(np.repeat(np.asarray(p.face_normals), 3, axis=0))
+        v = p.visual
+        if getattr(v, "kind", None) == "face":
+            c = np.repeat(np.asarray(v.face_colors)[:, :3], 3, axis=0)
+        elif getattr(v, "kind", None) == "vertex":
+            c = np.asarray(v.vertex_colors)[np.asarray(p.faces)].reshape(-1, 4)[:, :3]
+        else:  # no colours: pyrender's default white
+            c = np.full((len(tri), 3), 255)
+        col.append(c / 255.0)
+    return np.vstack(pos), np.vstack(nrm), np.vstack(col)
 
 
 _RENDERER: Renderer | None = None

@@ -40,8 +40,8 @@ class PipelineConfig:
     # fused scorer (workers/stages/rerank.py): conditional-logit weights of (refined IoU, silhouette
     # IoU, log(1 + inliers), s_AT, ncc, colour, lab, hog, hist), fitted by `cadpose bench fit-scorer`
     # on the tuning sets (seeds 1 and 2)
-    fused_weights: tuple[float, ...] = (3.323, 8.039, 1.393, 3.334, 1.543, 3.538, 10.114, 5.887, 4.612)
-    confidence_calibration: tuple[float, ...] = (0.236, 3.269, -3.82, -0.308)  # sigmoid(a z + b log share + c + d log n_placed)
+    fused_weights: tuple[float, ...] = (4.195, 7.94, 1.37, 3.342, 1.018, 3.491, 10.251, 5.873, 4.658)
+    confidence_calibration: tuple[float, ...] = (0.247, 3.737, -4.948, 0.194)  # sigmoid(a z + b log share + c + d log n_placed)
     rerank_top: int = 4  # candidates placed and compared by rendering (measured 1-5 and all)
     rerank_extend_below: float = 0.8  # best placed one's confidence below this: place more ...
     rerank_extend_top: int = 10  # ... up to this many in all (measured: docs/BENCHMARKS.md)

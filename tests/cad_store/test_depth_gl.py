@@ -92,3 +92,61 @@ def test_a_dropped_model_frees_its_buffers_and_can_come_back(raw):
     assert not raw._raw.has_model("depth-gl-box")
     again = raw.render("depth-gl-box", T, K, 64, 64, color=False)[1]  # re-registered from the merged mesh
     np.testing.assert_array_equal(before, again)
+
+
+def test_flat_colour_is_pyrenders_shading_of_the_face_colour(raw):
+    """render_flat: a face-on face under a head-on light against a hand value of pyrender's BRDF
+    (mesh.frag, default material metallic 0.2 / roughness 0.8), and against pyrender itself;
+    the silhouette is the depth path's."""
+    from cad_store.render import Light
+
+    box = trimesh.creation.box((1.0, 1.0, 1.0))
+    box.visual.face_colors = np.tile([100, 150, 200, 255], (len(box.faces), 1))
+    raw.add_model("depth-gl-box-coloured", [box])
+    K = k_matrix(350.0, 350.0, 99.5, 79.5)
+    T = make_transform(np.eye(3), [0.0, 0.0, 4.0])
+    light = Light(direction_cam=(0.0, 0.0, 1.0), intensity=3.0, ambient=0.35)
+    rgb, mask = raw.render_flat("depth-gl-box-coloured", T, K, 200, 160, light, supersample=1)
+    # n = v = l: F = f0 = 0.232, G = 1, D = 1 / (pi 0.8^4) = 0.7771; light = 3 (0.768 x 0.768 / pi
+    # + 0.232 x 0.7771 / 4.001) + 0.35 = 1.0484; out = (c x 1.0484) ** (1 / 2.2) x 255
+    assert rgb[80, 100].tolist() == [170, 205, 233]
+    assert rgb[0, 0].tolist() == [0, 0, 0] and not mask[0, 0]
+    depth = raw.render("depth-gl-box-coloured", T, K, 200, 160, color=False)[1]
+    np.testing.assert_array_equal(mask, depth > 0)  # both sample pixel centres
+    rgb_ss, mask_ss = raw.render_flat("depth-gl-box-coloured", T, K, 200, 160, light)  # 2x supersampled
+    assert rgb_ss[80, 100].tolist() == [170, 205, 233]
+    assert (mask_ss & mask).sum() / (mask_ss | mask).sum() > 0.98
+    R = view_rotation(35, 25, 10)
+    T2 = make_transform(R, [0.05, 0.0, 4.0])
+    side = Light(direction_cam=(0.2, 0.4, 1.0), intensity=3.0, ambient=0.35)
+    rgb2, mask2 = raw.render_flat("depth-gl-box-coloured", T2, K, 200, 160, side)
+    pr_rgb, pr_depth = raw.render("depth-gl-box-coloured", T2, K, 200, 160, color=True, light=side)
+    inner = mask2 & (pr_depth > 0)
+    inner[:, 1:] &= inner[:, :-1]  # away from edges, where pyrender's 4x multisampling blends
+    inner[1:] &= inner[:-1]
+    diff = np.abs(rgb2[inner].astype(int) - pr_rgb[inner].astype(int))
+    assert inner.sum() > 1000 and diff.mean() < 1.5 and np.percentile(diff, 99) <= 3, (diff.mean(), diff.max())
+
+
+def test_flat_colour_mesh_and_the_pyrender_fallback(raw):
+    from cad_store.render import flat_colour_mesh
+
+    tri = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]], process=False)
+    tri.visual.vertex_colors = [[255, 0, 0, 255], [0, 255, 0, 255], [0, 0, 255, 255]]
+    pos, nrm, col = flat_colour_mesh([tri])
+    assert pos.shape == nrm.shape == col.shape == (3, 3)
+    np.testing.assert_allclose(nrm, [[0, 0, 1]] * 3)  # counter-clockwise in x-y: +z
+    np.testing.assert_allclose(col, np.eye(3))
+    box = trimesh.creation.box((1.0, 1.0, 1.0))
+    box.visual.face_colors = np.tile([100, 150, 200, 255], (len(box.faces), 1))
+    raw.add_model("depth-gl-box-coloured", [box])  # no-op when the test above registered it
+    T = make_transform(view_rotation(20, 10, 0), [0.0, 0.0, 4.0])
+    K = k_matrix(300.0, 300.0, 79.5, 59.5)
+    saved, raw._raw = raw._raw, None  # no raw GL: pyrender's colour render and its depth
+    try:
+        rgb, mask = raw.render_flat("depth-gl-box-coloured", T, K, 160, 120)
+        pr_rgb, pr_depth = raw.render("depth-gl-box-coloured", T, K, 160, 120, color=True)
+    finally:
+        raw._raw = saved
+    np.testing.assert_array_equal(rgb, pr_rgb)
+    np.testing.assert_array_equal(mask, pr_depth > 0)

@@ -69,11 +69,11 @@ class Placer:
         if cfg.refine and cfg.rerank_renders > 1:
             T = refine_pose(render, T, K_crop, self.crop.target, max_renders=cfg.rerank_renders,
                             rot_step_deg=cfg.refine_rot_step_deg).T_cam_from_canon
-        rgb, depth = self.renderer.render(c.cad_id, T, K_crop, cfg.refine_size, cfg.refine_size)
-        # the colour render's depth: no extra render (sampled ~0.4 px off the raw depth path's pixel
-        # centres; the fused weights are fitted on exactly this value)
-        iou = mask_iou(depth > 0, self.crop.target)
-        looks = appearance_scores(self.crop.photo, Appearance.of(rgb), self.crop.target, depth > 0)
+        # flat-shaded raw-GL colour (~1.3 ms; pyrender's ~9-16 ms), its silhouette from the same
+        # draw; the fused weights are fitted on exactly these renders
+        rgb, sil = self.renderer.render_flat(c.cad_id, T, K_crop, cfg.refine_size, cfg.refine_size)
+        iou = mask_iou(sil, self.crop.target)
+        looks = appearance_scores(self.crop.photo, Appearance.of(rgb), self.crop.target, sil)
         return (replace(c, start=name, refined_iou=iou, **looks._asdict()),
                 replace(fit, T_cam_from_canon=T))
 
