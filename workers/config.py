@@ -59,7 +59,7 @@ class PipelineConfig:
     refine_size: int = 112  # crop side (px) of the depth-only renders
     refine_margin: float = 0.25  # crop = box side * (1 + 2 margin)
     rerank_renders: int = 1  # render budget of each candidate's refinement (1 = placed, not refined; 1 and 40 measured)
-    refine_renders: int = 50  # ... of the chosen one's final refinement (30 / 40 / 50 measured, docs/BENCHMARKS.md)
+    refine_renders: int = 70  # ... of the chosen one's final refinement (30 / 40 / 50 / 70 measured, docs/BENCHMARKS.md)
     refine_rot_step_deg: float = 6.0  # first rotation step (final refinement: half); halves down to 0.75
     # rotations each candidate is placed from (its feature view, its model's best silhouette view,
     # the rotation network's continuous angles); the start whose silhouette fits best is kept
