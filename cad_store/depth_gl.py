@@ -1,4 +1,6 @@
-"""Depth-only renders in raw OpenGL: the silhouettes of placement and refinement, about 2x cheaper.
+"""Raw-OpenGL renders: the depth-only silhouettes of placement and refinement (about 2x cheaper
+than pyrender's), and the flat colour renders placed candidates are compared with (~1.3 ms a
+112 px render against pyrender's ~9 ms, with pyrender's own shading of vertex-coloured meshes).
 
 pyrender spends ~1.8 ms on a 112 px depth render, mostly fixed cost: Python per draw, and a
 4x multisampled framebuffer (hard-coded) that is resolved by a blit before the read. A silhouette
@@ -106,13 +108,10 @@ class DepthRenderer:
         self._program = self._link(_VERTEX, _FRAGMENT)
         self._mvp = GL.glGetUniformLocation(self._program, "mvp")
         self._models: dict[str, tuple[int, int, int, int]] = {}  # key -> (VAO, VBO, EBO, index count)
-        self._fbo = None
-        self._size = (0, 0)
+        self._fbos: dict[bool, tuple] = {}  # colour? -> ((width, height), framebuffer, renderbuffers)
         self._colour_program = self._link(_COLOUR_VERTEX, _COLOUR_FRAGMENT)
         self._cu = {n: GL.glGetUniformLocation(self._colour_program, n) for n in ("mvp", "model_view", "to_light", "ambient", "intensity")}
         self._colour_models: dict[str, tuple[int, int, int]] = {}  # key -> (VAO, VBO, vertex count)
-        self._cfbo = None
-        self._csize = (0, 0)
 
     def _link(self, vertex_src: str, fragment_src: str) -> int:
         GL = self._gl
@@ -129,24 +128,58 @@ class DepthRenderer:
             raise RuntimeError(GL.glGetProgramInfoLog(program).decode())
         return program
 
-    def _framebuffer(self, width: int, height: int) -> None:
+    def _make_framebuffer(self, width: int, height: int, colour: bool) -> tuple[int, list[int]]:
+        """A single-sample framebuffer: a 24-bit depth renderbuffer, and an RGBA8 one when colour.
+        -> (framebuffer, its renderbuffers)."""
         GL = self._gl
-        if self._size == (width, height):
-            return
-        if self._fbo is not None:
-            GL.glDeleteFramebuffers(1, [self._fbo])
-            GL.glDeleteRenderbuffers(1, [self._depth_rb])
-        self._depth_rb = GL.glGenRenderbuffers(1)
-        GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, self._depth_rb)
-        GL.glRenderbufferStorage(GL.GL_RENDERBUFFER, GL.GL_DEPTH_COMPONENT24, width, height)
-        self._fbo = GL.glGenFramebuffers(1)
-        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self._fbo)
-        GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_DEPTH_ATTACHMENT, GL.GL_RENDERBUFFER, self._depth_rb)
-        GL.glDrawBuffer(GL.GL_NONE)
-        GL.glReadBuffer(GL.GL_NONE)
+        formats = ([GL.GL_RGBA8] if colour else []) + [GL.GL_DEPTH_COMPONENT24]
+        rbs = [int(r) for r in np.atleast_1d(GL.glGenRenderbuffers(len(formats)))]
+        fbo = GL.glGenFramebuffers(1)
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, fbo)
+        for rb, fmt in zip(rbs, formats):
+            GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, rb)
+            GL.glRenderbufferStorage(GL.GL_RENDERBUFFER, fmt, width, height)
+            attach = GL.GL_DEPTH_ATTACHMENT if fmt == GL.GL_DEPTH_COMPONENT24 else GL.GL_COLOR_ATTACHMENT0
+            GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, attach, GL.GL_RENDERBUFFER, rb)
+        if not colour:
+            GL.glDrawBuffer(GL.GL_NONE)
+            GL.glReadBuffer(GL.GL_NONE)
         if GL.glCheckFramebufferStatus(GL.GL_FRAMEBUFFER) != GL.GL_FRAMEBUFFER_COMPLETE:
-            raise RuntimeError("depth framebuffer incomplete")
-        self._size = (width, height)
+            raise RuntimeError(("colour" if colour else "depth") + " framebuffer incomplete")
+        return fbo, rbs
+
+    def _framebuffer(self, width: int, height: int, colour: bool) -> int:
+        """The depth or colour pass's framebuffer at this size (rebuilt when the size changes)."""
+        GL = self._gl
+        size, fbo, rbs = self._fbos.get(colour, ((0, 0), None, []))
+        if size != (width, height):
+            if fbo is not None:
+                GL.glDeleteFramebuffers(1, [fbo])
+                GL.glDeleteRenderbuffers(len(rbs), rbs)
+            fbo, rbs = self._make_framebuffer(width, height, colour)
+            self._fbos[colour] = ((width, height), fbo, rbs)
+        return fbo
+
+    def _start_pass(self, fbo: int, T_cam_from_canon, K, width: int, height: int, znear: float, zfar: float) -> np.ndarray:
+        """Bind fbo, set the state both passes share; -> the (4, 4) float32 MVP matrix."""
+        GL = self._gl
+        # camera: OpenCV (x right, y down, z forward) -> OpenGL (y up, z backward)
+        V = np.diag([1.0, -1.0, -1.0, 1.0]) @ np.asarray(T_cam_from_canon, np.float64)
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, fbo)
+        GL.glViewport(0, 0, width, height)
+        GL.glEnable(GL.GL_DEPTH_TEST)
+        GL.glDepthFunc(GL.GL_LESS)
+        GL.glEnable(GL.GL_CULL_FACE)  # back faces culled, as pyrender does for single-sided materials:
+        GL.glCullFace(GL.GL_BACK)  # an open mesh seen from behind leaves the same holes as in colour
+        GL.glFrontFace(GL.GL_CCW)
+        GL.glClearDepth(1.0)
+        return (projection_matrix(K, width, height, znear, zfar) @ V).astype(np.float32)
+
+    def _free(self, vao: int, buffers: list[int]) -> None:
+        GL = self._gl
+        self._platform.make_current()
+        GL.glDeleteVertexArrays(1, [vao])
+        GL.glDeleteBuffers(len(buffers), buffers)
 
     def has_model(self, key: str) -> bool:
         return key in self._models
@@ -171,17 +204,12 @@ class DepthRenderer:
         self._models[key] = (vao, vbo, ebo, int(f.size))
 
     def drop_model(self, key: str) -> None:
-        GL = self._gl
         if key in self._models:
             vao, vbo, ebo, _ = self._models.pop(key)
-            self._platform.make_current()
-            GL.glDeleteVertexArrays(1, [vao])
-            GL.glDeleteBuffers(2, [vbo, ebo])
+            self._free(vao, [vbo, ebo])
         if key in self._colour_models:
             vao, vbo, _ = self._colour_models.pop(key)
-            self._platform.make_current()
-            GL.glDeleteVertexArrays(1, [vao])
-            GL.glDeleteBuffers(1, [vbo])
+            self._free(vao, [vbo])
 
     # -- flat colour ------------------------------------------------------------------------
     def has_colour_model(self, key: str) -> bool:
@@ -205,26 +233,6 @@ class DepthRenderer:
         GL.glBindVertexArray(0)
         self._colour_models[key] = (vao, vbo, int(len(data)))
 
-    def _colour_framebuffer(self, width: int, height: int) -> None:
-        GL = self._gl
-        if self._csize == (width, height):
-            return
-        if self._cfbo is not None:
-            GL.glDeleteFramebuffers(1, [self._cfbo])
-            GL.glDeleteRenderbuffers(2, self._crbs)
-        self._crbs = GL.glGenRenderbuffers(2)
-        GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, self._crbs[0])
-        GL.glRenderbufferStorage(GL.GL_RENDERBUFFER, GL.GL_RGBA8, width, height)
-        GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, self._crbs[1])
-        GL.glRenderbufferStorage(GL.GL_RENDERBUFFER, GL.GL_DEPTH_COMPONENT24, width, height)
-        self._cfbo = GL.glGenFramebuffers(1)
-        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self._cfbo)
-        GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_COLOR_ATTACHMENT0, GL.GL_RENDERBUFFER, self._crbs[0])
-        GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_DEPTH_ATTACHMENT, GL.GL_RENDERBUFFER, self._crbs[1])
-        if GL.glCheckFramebufferStatus(GL.GL_FRAMEBUFFER) != GL.GL_FRAMEBUFFER_COMPLETE:
-            raise RuntimeError("colour framebuffer incomplete")
-        self._csize = (width, height)
-
     def render_colour(self, key: str, T_cam_from_canon: np.ndarray, K: np.ndarray, width: int, height: int,
                       light_dir_cam=(0.0, 0.3, 1.0), ambient: float = 0.35, intensity: float = 3.0,
                       znear: float = 0.01, zfar: float = 1000.0) -> tuple[np.ndarray, np.ndarray]:
@@ -232,26 +240,16 @@ class DepthRenderer:
         direction the light travels, camera (OpenCV) frame, as cad_store.render.Light."""
         GL = self._gl
         self._platform.make_current()
-        self._colour_framebuffer(width, height)
+        fbo = self._framebuffer(width, height, colour=True)
         vao, _, n = self._colour_models[key]
-        T = np.asarray(T_cam_from_canon, np.float64)
-        V = np.diag([1.0, -1.0, -1.0, 1.0]) @ T
-        mvp = (projection_matrix(K, width, height, znear, zfar) @ V).astype(np.float32)
+        mvp = self._start_pass(fbo, T_cam_from_canon, K, width, height, znear, zfar)
         d = -np.asarray(light_dir_cam, np.float64)
         d /= np.linalg.norm(d)
-        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self._cfbo)
-        GL.glViewport(0, 0, width, height)
-        GL.glEnable(GL.GL_DEPTH_TEST)
-        GL.glDepthFunc(GL.GL_LESS)
-        GL.glEnable(GL.GL_CULL_FACE)
-        GL.glCullFace(GL.GL_BACK)
-        GL.glFrontFace(GL.GL_CCW)
         GL.glClearColor(0.0, 0.0, 0.0, 0.0)
-        GL.glClearDepth(1.0)
         GL.glClear(GL.GL_COLOR_BUFFER_BIT | GL.GL_DEPTH_BUFFER_BIT)
         GL.glUseProgram(self._colour_program)
         GL.glUniformMatrix4fv(self._cu["mvp"], 1, GL.GL_TRUE, mvp)
-        GL.glUniformMatrix4fv(self._cu["model_view"], 1, GL.GL_TRUE, T.astype(np.float32))
+        GL.glUniformMatrix4fv(self._cu["model_view"], 1, GL.GL_TRUE, np.asarray(T_cam_from_canon, np.float32))
         GL.glUniform3f(self._cu["to_light"], *d.astype(np.float32))
         GL.glUniform1f(self._cu["ambient"], float(ambient))
         GL.glUniform1f(self._cu["intensity"], float(intensity))
@@ -267,19 +265,9 @@ class DepthRenderer:
         """(height, width) float32 depth in metres, 0 = background."""
         GL = self._gl
         self._platform.make_current()
-        self._framebuffer(width, height)
+        fbo = self._framebuffer(width, height, colour=False)
         vao, _, _, n = self._models[key]
-        # camera: OpenCV (x right, y down, z forward) -> OpenGL (y up, z backward)
-        V = np.diag([1.0, -1.0, -1.0, 1.0]) @ np.asarray(T_cam_from_canon, np.float64)
-        mvp = (projection_matrix(K, width, height, znear, zfar) @ V).astype(np.float32)
-        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self._fbo)
-        GL.glViewport(0, 0, width, height)
-        GL.glEnable(GL.GL_DEPTH_TEST)
-        GL.glDepthFunc(GL.GL_LESS)
-        GL.glEnable(GL.GL_CULL_FACE)  # back faces culled, as pyrender does for single-sided materials:
-        GL.glCullFace(GL.GL_BACK)  # an open mesh seen from behind leaves the same holes as in colour
-        GL.glFrontFace(GL.GL_CCW)
-        GL.glClearDepth(1.0)
+        mvp = self._start_pass(fbo, T_cam_from_canon, K, width, height, znear, zfar)
         GL.glClear(GL.GL_DEPTH_BUFFER_BIT)
         GL.glUseProgram(self._program)
         GL.glUniformMatrix4fv(self._mvp, 1, GL.GL_TRUE, mvp)

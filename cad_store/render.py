@@ -7,7 +7,7 @@ OffscreenRenderer, resized as needed, and its meshes are kept by model key.
 Depth-only renders (silhouettes for placement and refinement) go through cad_store/depth_gl.py,
 raw OpenGL in a context of its own (~1 ms instead of ~1.8-2.3 ms, sampled at pixel centres), and
 so do the colour renders that placed candidates are compared with (`render_flat`: pyrender's
-shading of vertex colours in one draw call, ~1.5 ms instead of 4-25 ms);
+shading of vertex colours in one draw call, 2x supersampled, about a quarter of pyrender's time);
 `CADPOSE_RAW_DEPTH=false` keeps both in pyrender. The render cache, the overlays and the test
 sets use pyrender's colour renders.
 
@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
+import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 RENDERER_VERSION = "pyrender-egl-1"
@@ -179,8 +180,8 @@ class Renderer:
     def render_flat(self, key: str, T_cam_from_canon: np.ndarray, K: np.ndarray, width: int, height: int,
                     light: Light = HEADLIGHT, supersample: int = 2) -> tuple[np.ndarray, np.ndarray]:
         """A cheap colour render for comparing with a photo: (rgb (H, W, 3) uint8, mask (H, W) bool).
-        Raw GL (one draw call, pyrender's shading of vertex colours, ~1.5 ms against pyrender's
-        4-25 ms) when available, else pyrender's colour render and its depth > 0. supersample: the
+        Raw GL (one draw call, pyrender's shading of vertex colours; 2x supersampled ~2.4-3.3 ms
+        against pyrender's 8-12 ms mean, side by side) when available, else pyrender's colour render and its depth > 0. supersample: the
         raw render is drawn that many times larger and area-averaged (mask: coverage >= 1/2), in
         place of pyrender's 4x multisampling (measured: tuning-set top-1 78.1 % at 1, 79.2 % at 2,
         79.9 % with pyrender's renders; docs/BENCHMARKS.md)."""
@@ -197,8 +198,6 @@ class Renderer:
                                                     light.ambient, light.intensity)
                 if s == 1:
                     return rgb, mask
-                import cv2
-
                 rgb = cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA)
                 mask = cv2.resize(mask.astype(np.float32), (width, height), interpolation=cv2.INTER_AREA) >= 0.5
                 return rgb, mask

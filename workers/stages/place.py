@@ -69,7 +69,7 @@ class Placer:
         if cfg.refine and cfg.rerank_renders > 1:
             T = refine_pose(render, T, K_crop, self.crop.target, max_renders=cfg.rerank_renders,
                             rot_step_deg=cfg.refine_rot_step_deg).T_cam_from_canon
-        # flat-shaded raw-GL colour (~1.3 ms; pyrender's ~9-16 ms), its silhouette from the same
+        # raw-GL colour with pyrender's shading (about 1/4 of pyrender's time), its silhouette from the same
         # draw; the fused weights are fitted on exactly these renders
         rgb, sil = self.renderer.render_flat(c.cad_id, T, K_crop, cfg.refine_size, cfg.refine_size)
         iou = mask_iou(sil, self.crop.target)
