@@ -311,7 +311,7 @@ def cmd_train(args) -> int:
 
         scene = SceneParams(**parse_overrides(args.scene, SceneParams))
         path = train_detector(_catalog(), out, s.data_dir / "train" / "sprites", params, sprite_params=sprites,
-                              scene=scene, net=SegNetConfig(backbone=args.backbone), resume=not args.no_resume,
+                              scene=scene, net=SegNetConfig(backbone=args.backbone, width=args.width), resume=not args.no_resume,
                               backbone_weights=args.backbone_weights, init_weights=args.init)
     else:
         from workers.nets.posenet import PoseNetConfig
@@ -383,6 +383,7 @@ def build_parser() -> argparse.ArgumentParser:
     tsub = t.add_subparsers(dest="what", required=True)
     td = tsub.add_parser("detector", help="SegNet, the embedded detector (progress bar, checkpoints, resume)")
     td.add_argument("--backbone", default="mobilenet_v3_small", choices=["mobilenet_v3_small", "mobilenet_v3_large"])
+    td.add_argument("--width", type=int, default=64, help="decoder channels (SegNetConfig.width)")
     td.add_argument("--scene", nargs="*", default=[], metavar="FIELD=JSON",
                     help="training-scene overrides (workers/training/scenes.py SceneParams), e.g. occluder_p=0.5 near_p=0.6")
     tp = tsub.add_parser("pose", help="PoseNet, the rotation network (progress bar, checkpoints, resume)")
