@@ -29,6 +29,7 @@ class PipelineConfig:
     prior_radius: int = 1  # ... each with its neighbours within this many bins
     prior_min_mass: float = 0.2  # top bins holding less probability than this: full search (0.5 / 0.2 / 0.0 measured)
     prior_inplane_range: float = 30.0  # degrees around the network's in-plane angle
+    identity: bool = True  # the identity cue: log p(model | crop) from the network's embedding (workers/stages/identify.py)
     category_fusion: str = "product"  # detector | pose | product: whose category belief the search uses (measured)
     # retrieve (SM-AT / SM-NI)
     hypotheses: int = 3  # distinct chosen views whose neighbours are searched
@@ -38,10 +39,10 @@ class PipelineConfig:
     ransac_iters: int = 500
     min_inliers: int = 4
     # fused scorer (workers/stages/rerank.py): conditional-logit weights of (refined IoU, silhouette
-    # IoU, log(1 + inliers), s_AT, ncc, colour, lab, hog, hist), fitted by `cadpose bench fit-scorer`
-    # on the tuning sets (seeds 1 and 2)
-    fused_weights: tuple[float, ...] = (4.195, 7.94, 1.37, 3.342, 1.018, 3.491, 10.251, 5.873, 4.658)
-    confidence_calibration: tuple[float, ...] = (0.247, 3.737, -4.948, 0.194)  # sigmoid(a z + b log share + c + d log n_placed)
+    # IoU, log(1 + inliers), s_AT, identity, ncc, colour, lab, hog, hist), fitted by `cadpose bench
+    # fit-scorer` on the tuning sets (seeds 1 and 2)
+    fused_weights: tuple[float, ...] = (4.404, 4.559, 1.399, 2.798, 0.118, 0.934, 3.87, 9.529, 5.003, 3.621)
+    confidence_calibration: tuple[float, ...] = (0.24, 3.469, -2.755, -0.355)  # sigmoid(a z + b log share + c + d log n_placed)
     rerank_top: int = 4  # candidates placed and compared by rendering (measured 1-5 and all)
     rerank_extend_below: float = 0.8  # best placed one's confidence below this: place more ...
     rerank_extend_top: int = 10  # ... up to this many in all (measured: docs/BENCHMARKS.md)

@@ -75,6 +75,11 @@ class Pipeline:
         self._renderer = get_renderer()
         self.rank_all_scorers = False  # the benchmark ranks by every scorer, whichever is requested
         self._catalog_watch = self.catalog.watcher()
+        self.identity = None
+        if self.pose_net is not None and config.identity:
+            from workers.stages.identify import IdentityStage
+
+            self.identity = IdentityStage(self.settings.cache_dir, self.pose_net, self.ensure_render_model)
         self.reload()
 
     def reload(self) -> int:
@@ -92,7 +97,10 @@ class Pipeline:
         for cad_id in gone:
             self.cache.unload(cad_id)
             self._renderer.drop_model(cad_id)
-        return self.cache.load(ready) + len(gone)
+        n = self.cache.load(ready) + len(gone)
+        if self.identity is not None:
+            self.identity.refresh(self.cache.models)
+        return n
 
     def _load_pose_net(self):
         """The rotation network when its weights exist (CADPOSE_POSE_WEIGHTS or the shipped file)."""
@@ -111,7 +119,11 @@ class Pipeline:
         pose = MODEL_VERSIONS["pose"]
         if self.pose_net:  # the network names the category; with pose_prior it also narrows the search
             pose += ("+prior-" if self.config.pose_prior else "+category-") + self.pose_net.version
-        return {**MODEL_VERSIONS, "pose": pose, "detector": self.detector.version, "render_cache": self.cache.params.key(), "pipeline": self.config.version()}
+        versions = {**MODEL_VERSIONS, "pose": pose, "detector": self.detector.version,
+                    "render_cache": self.cache.params.key(), "pipeline": self.config.version()}
+        if self.identity is not None:
+            versions["identity"] = self.identity.bank.dir.name
+        return versions
 
     def ensure_render_model(self, cad_id: str) -> None:
         """Register the model's mesh with this process's renderer (once)."""
@@ -154,7 +166,8 @@ class Pipeline:
         verified = []
         for inst in instances:
             pred = self.pose_net.predict(img.rgb, inst.bbox, self.config.prior_top_bins, self.config.prior_radius,
-                                         mirror=self.config.pose_net_mirror) if self.pose_net else None
+                                         mirror=self.config.pose_net_mirror,
+                                         embed=self.identity is not None) if self.pose_net else None
             inst = self._fuse_categories(inst, pred)
             cats = categories if options.category else self._detected_categories(inst, categories)
             confident = pred is not None and self.config.pose_prior and pred.mass >= self.config.prior_min_mass
@@ -278,6 +291,11 @@ class Pipeline:
             own_hyp.setdefault(h.cad_id, h)
         rankings = {s: [replace(c, sil_iou=own_hyp[c.cad_id].iou if c.cad_id in own_hyp else 0.0) for c in lst]
                     for s, lst in retrieve(query, hyps, self.cache, chosen_cats, cfg).items()}
+        if self.identity is not None:  # each candidate's log p(model | crop), when all are known to it
+            ids = {c.cad_id for lst in rankings.values() for c in lst}
+            lp = self.identity.log_probs(pred.embedding if pred is not None else None, sorted(ids))
+            if lp:
+                rankings = {s: [replace(c, identity=lp[c.cad_id]) for c in lst] for s, lst in rankings.items()}
         timings["retrieve"] += _ms(t)
         if not rankings[Scorer.sm_at]:
             return None

@@ -38,13 +38,13 @@ def test_conditional_logit_hand_value_one_step():
 
 
 def _cand(cad_id, sil_iou, refined_iou):
-    return {"cad_id": cad_id, "inliers": 0, "s_at": 0.0, "rank_at": 0.0, "sil_iou": sil_iou,
+    return {"cad_id": cad_id, "inliers": 0, "s_at": 0.0, "rank_at": 0.0, "sil_iou": sil_iou, "identity": 0.0,
             "refined_iou": refined_iou, "ncc": 0.0, "colour": 0.0, "lab": 0.0, "hog": 0.0, "hist": 0.0}
 
 
 def test_choose_places_only_the_top_by_the_cheap_logit():
     # the refined IoU decides; before placing, the silhouette IoU stands in for it
-    w = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    w = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
     im = {"truth": "b", "candidates": [_cand("a", 0.9, 0.5), _cand("b", 0.8, 0.95), _cand("c", 0.1, 0.99)]}
     assert choose(im, w, top=1)[0].cad_id == "a"  # only a placed
     c, z, q, n = choose(im, w, top=2)
@@ -63,7 +63,7 @@ def test_fit_picks_the_feature_that_separates_and_calibrates():
         cands[k % 4]["colour"] = 0.9 if k % 6 else 0.05  # every sixth image: the evidence misleads
         images.append({"truth": f"m{k % 4}", "candidates": cands})
     w, cal = fit(images, top=4)
-    assert np.argmax(np.abs(w)) == 5 and w[5] > 0  # FEATURES[5] = colour
+    assert np.argmax(np.abs(w)) == 6 and w[6] > 0  # FEATURES[6] = colour
     assert top1(images, w, 4) == pytest.approx(50 / 60) and len(cal) == 4
     # calibrated: the mean confidence of the answers is about the share of them that is right
     conf = [choose(im, w, 4, cal)[0].fused for im in images]

@@ -12,19 +12,20 @@ def _cand(cad_id, sil, inliers, s_at):
     return CandidateScore(cad_id, "chair", cad_id, 0, 0.0, inliers, s_at, s_at * inliers, None, sil_iou=sil)
 
 
-W = (4.0, 1.0, 0.5, 0.0, 2.0, 0.0, 0.0, 0.0, 0.0)  # refined, sil, log inliers, s_at, ncc, colour, lab, hog, hist
+W = (4.0, 1.0, 0.5, 0.0, 0.5, 2.0, 0.0, 0.0, 0.0, 0.0)  # refined, sil, log inliers, s_at, identity, ncc, colour, lab, hog, hist
 
 
 def test_logit_hand_value():
-    c = _cand("a", 0.8, 9, 0.5)
-    # unplaced: refined <- sil = 0.8: 4 * 0.8 + 0.8 + 0.5 * log(10) = 4 + 0.5 log 10
-    assert logit(c, W, placed=False) == pytest.approx(4.0 + 0.5 * math.log(10))
     from dataclasses import replace
 
+    c = replace(_cand("a", 0.8, 9, 0.5), identity=-2.0)
+    # unplaced: refined <- sil = 0.8: 4 * 0.8 + 0.8 + 0.5 * log(10) + 0.5 * -2 = 3 + 0.5 log 10
+    assert logit(c, W, placed=False) == pytest.approx(3.0 + 0.5 * math.log(10))
     p = replace(c, refined_iou=0.9, ncc=0.5, lab=0.7, hog=0.6, hist=0.3)
-    assert logit(p, W) == pytest.approx(3.6 + 0.8 + 0.5 * math.log(10) + 1.0)
-    assert list(feature_vector(p)) == pytest.approx([0.9, 0.8, math.log(10), 0.5, 0.5, 0.0, 0.7, 0.6, 0.3])
-    assert list(feature_vector(p, placed=False))[4:] == [0.0] * 5  # no appearance before placing
+    assert logit(p, W) == pytest.approx(3.6 + 0.8 + 0.5 * math.log(10) - 1.0 + 1.0)
+    assert list(feature_vector(p)) == pytest.approx([0.9, 0.8, math.log(10), 0.5, -2.0, 0.5, 0.0, 0.7, 0.6, 0.3])
+    # the identity cue is known before placing, the appearance is not
+    assert list(feature_vector(p, placed=False))[4:] == [-2.0] + [0.0] * 5
 
 
 def test_shares_and_calibration_hand_values():

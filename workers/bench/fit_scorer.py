@@ -51,13 +51,13 @@ def collect(set_dir: Path, pipeline, limit: int | None = None) -> list[dict]:
 
 # what a row keeps of a candidate: the inputs of rerank.feature_vector, unplaced and placed
 _PLACED = ("refined_iou", *APPEARANCE)
-ROW_FIELDS = ("cad_id", "inliers", "s_at", "rank_at", "sil_iou", *_PLACED)
+ROW_FIELDS = ("cad_id", "inliers", "s_at", "rank_at", "sil_iou", "identity", *_PLACED)
 
 
 def _candidates(im: dict) -> tuple[list[CandidateScore], dict]:
     """A row's candidates as the worker holds them before placing, and what placing gives each."""
     unplaced = [CandidateScore(c["cad_id"], "", c["cad_id"], 0, 0.0, c["inliers"], c["s_at"], c["rank_at"], None,
-                               sil_iou=c["sil_iou"]) for c in im["candidates"]]
+                               sil_iou=c["sil_iou"], identity=c["identity"]) for c in im["candidates"]]
     missing = set(ROW_FIELDS) - set(im["candidates"][0]) if im["candidates"] else set()
     if missing:  # rows saved by an older scorer: refitting on them would treat the new features as 0
         raise ValueError(f"fit-scorer rows lack {sorted(missing)}: collect them again (without --rows)")

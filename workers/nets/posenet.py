@@ -354,7 +354,8 @@ class PoseNet(nn.Module):
     def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
         """image: (B, 3, S, S) float RGB 0..255 (S = config.input_size; any multiple of 32 works).
         -> {azimuth,elevation,inplane}_{logits,offset} (B, n_bins), feature (B, C) pooled backbone
-        (the PoseNCE embedding), and where built: vuf_*_logits, vuf_weight (B, 3), category_logits."""
+        (the PoseNCE embedding), pooled (B, C) the attended map the predictor reads, pooled; and where built:
+        vuf_*_logits, vuf_weight (B, 3), category_logits."""
         x = self.features((image - self.mean) / self.std)
         out: dict[str, torch.Tensor] = {"feature": x.mean((2, 3))}
         if self.vuf is not None:
@@ -368,6 +369,7 @@ class PoseNet(nn.Module):
                 if self.cgf is not None:
                     x = self.cbam2(self.cgf(x, v["map"]))
         pooled = x.mean((2, 3))
+        out["pooled"] = pooled
         out.update(self.predictor(pooled))
         if self.category_head is not None:
             out["category_logits"] = self.category_head(pooled)

@@ -32,6 +32,7 @@ class ViewPrior:
     views: tuple[int, ...]  # cached view indices to search (top bins and their neighbours)
     mass: float  # probability the top bins hold
     category_probs: dict[str, float] | None
+    embedding: np.ndarray | None = None  # the crop's embedding (PoseNetStage.embedding_of), for workers/stages/identify.py
 
 
 class PoseNetStage:
@@ -42,15 +43,22 @@ class PoseNetStage:
         self.model = fast_cpu(self.model, torch.rand(1, 3, n, n, generator=torch.Generator().manual_seed(0)) * 255)
         self.version = f"{self.config.version}-{self.config.variant}-{Path(weights).stem}"
 
-    def predict(self, rgb: np.ndarray, bbox, top_k: int = 4, radius: int = 1, mirror: bool = False) -> ViewPrior:
+    def predict(self, rgb: np.ndarray, bbox, top_k: int = 4, radius: int = 1, mirror: bool = False,
+                embed: bool = False) -> ViewPrior:
         """rgb: the work image; bbox: the detection's box (work px, pixel-edge). mirror: also run
-        the crop's left-right mirror image and average the two (posenet.mirror_average)."""
+        the crop's left-right mirror image and average the two (posenet.mirror_average). embed:
+        also give the crop's embedding, the mean of the crop's and its mirror image's (the
+        identity cue: 74 -> 81 % of ground-truth crops identified, docs/BENCHMARKS.md)."""
         crop = bbox_crop(rgb, bbox, self.config.input_size)
         x = torch.from_numpy(np.ascontiguousarray(crop)).permute(2, 0, 1)[None].float().to(self.device)
+        embedding = None
         with torch.inference_mode():
-            if mirror:
+            if mirror or embed:
                 both = self.model(torch.cat([x, x.flip(-1)]))
-                out = mirror_average({k: v[:1] for k, v in both.items()}, {k: v[1:] for k, v in both.items()})
+                first = {k: v[:1] for k, v in both.items()}
+                out = mirror_average(first, {k: v[1:] for k, v in both.items()}) if mirror else first
+                if embed:
+                    embedding = self.embedding_of(both).mean(0)
             else:
                 out = self.model(x)
         angles = tuple(float(v) for v in decode_angles(out)[0].cpu())
@@ -64,4 +72,21 @@ class PoseNetStage:
         if "category_logits" in out and self.config.categories:
             p = out["category_logits"][0].softmax(-1).cpu().numpy()
             cat = {c: float(q) for c, q in zip(self.config.categories, p)}
-        return ViewPrior(angles, tuple(views), float(probs[0].sum()), cat)
+        return ViewPrior(angles, tuple(views), float(probs[0].sum()), cat, embedding)
+
+    @staticmethod
+    def embedding_of(out: dict) -> np.ndarray:
+        """(B, D) float32: the pooled backbone and the pooled attended map side by side (the
+        identity cue's input)."""
+        return torch.cat([out["feature"], out["pooled"]], 1).float().cpu().numpy()
+
+    def embed(self, crops: np.ndarray, batch: int = 32) -> np.ndarray:
+        """crops (N, S, S, 3) uint8 RGB at the network's input size -> (N, D) embeddings, each the
+        mean of the crop's and its mirror image's, as predict(embed=True) gives."""
+        parts = []
+        for k in range(0, len(crops), batch):
+            x = torch.from_numpy(np.ascontiguousarray(crops[k:k + batch])).permute(0, 3, 1, 2).float().to(self.device)
+            with torch.inference_mode():
+                e = self.embedding_of(self.model(torch.cat([x, x.flip(-1)])))
+            parts.append((e[:len(x)] + e[len(x):]) / 2)
+        return np.concatenate(parts)

@@ -5,7 +5,7 @@ asks how well the candidate explains the photo once placed in 6-DoF (workers/sta
 its silhouette IoU with the detected mask, and how its colour render compares with the photo
 inside the mask (workers/stages/refine.py appearance_scores). Each candidate gets a linear score
 
-    z = w . (refined_iou, sil_iou, log(1 + inliers), s_at, ncc, colour, lab, hog, hist)
+    z = w . (refined_iou, sil_iou, log(1 + inliers), s_at, identity, ncc, colour, lab, hog, hist)
 
 and the object's model is the candidate with the highest z. The weights are those of a
 conditional logit, p(candidate j | image) = softmax_j(z), fitted on a tuning set rendered with
@@ -29,15 +29,15 @@ import numpy as np
 
 from workers.stages.retrieve import CandidateScore
 
-FEATURES = ("refined_iou", "sil_iou", "log_inliers", "s_at", "ncc", "colour", "lab", "hog", "hist")
-APPEARANCE = FEATURES[4:]  # known only once placed and rendered
+FEATURES = ("refined_iou", "sil_iou", "log_inliers", "s_at", "identity", "ncc", "colour", "lab", "hog", "hist")
+APPEARANCE = FEATURES[5:]  # known only once placed and rendered
 
 
 def feature_vector(c: CandidateScore, placed: bool = True) -> np.ndarray:
     """The fused scorer's inputs; unplaced: the silhouette IoU for the refined one, no appearance."""
     refined = c.refined_iou if placed and c.refined_iou is not None else c.sil_iou
     looks = [getattr(c, k) if placed else 0.0 for k in APPEARANCE]
-    return np.array([refined, c.sil_iou, math.log1p(c.inliers), c.s_at, *looks])
+    return np.array([refined, c.sil_iou, math.log1p(c.inliers), c.s_at, c.identity, *looks])
 
 
 def logit(c: CandidateScore, weights, placed: bool = True) -> float:

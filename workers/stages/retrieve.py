@@ -71,6 +71,7 @@ class CandidateScore:
     rank_at: float
     affine: np.ndarray | None  # (2, 3) query crop -> rotated template crop
     sil_iou: float = 0.0  # the model's best silhouette IoU in the rotation search
+    identity: float = 0.0  # log p(this model | the crop), the identity cue (workers/stages/identify.py); 0: unknown
     refined_iou: float | None = None  # silhouette IoU after fit + refine (fused scorer's top candidates)
     ncc: float = 0.0  # ... gray-level correlation of its colour render with the photo
     colour: float = 0.0  # ... per-pixel chromaticity agreement in (0, 1]

@@ -1,0 +1,77 @@
+"""The identity cue (workers/stages/identify.py): the discriminant by hand, and on real renders."""
+import math
+
+import numpy as np
+import pytest
+
+from workers.stages.identify import LOG_P_FLOOR, Identifier, IdentityParams, IdentityStage, background_bank, model_crops
+
+
+def test_discriminant_by_hand():
+    # one feature; model a at 0 and 2, model b at 4 and 6: mean 3, std sqrt(5), so standardised
+    # class means -+2/sqrt(5), within-model variance 1/5, weights -+2 sqrt(5), biases -2 each
+    ident = Identifier.fit({"a": np.array([[0.0], [2.0]]), "b": np.array([[4.0], [6.0]])}, ridge=0.0)
+    lp = ident.log_probs(np.array([3.0]))  # half way: even odds
+    assert lp["a"] == pytest.approx(math.log(0.5)) and lp["b"] == pytest.approx(math.log(0.5))
+    lp = ident.log_probs(np.array([4.0]))  # standardised 1/sqrt(5): scores a -4, b 0
+    assert lp["b"] == pytest.approx(-math.log1p(math.exp(-4.0)), abs=1e-6)
+    assert lp["a"] == pytest.approx(-4.0 - math.log1p(math.exp(-4.0)), abs=1e-6)
+
+
+def test_discriminant_separates_clusters_and_needs_two_models():
+    rng = np.random.default_rng(0)
+    centres = rng.normal(0, 1, (5, 30))
+    emb = {f"m{k}": c + rng.normal(0, 0.7, (40, 30)) for k, c in enumerate(centres)}
+    ident = Identifier.fit(emb)
+    hits = [max(lp := ident.log_probs(c + rng.normal(0, 0.7, 30)), key=lp.get) == f"m{k}"
+            for k, c in enumerate(centres) for _ in range(10)]
+    assert np.mean(hits) > 0.9
+    assert sum(math.exp(v) for v in ident.log_probs(centres[0]).values()) == pytest.approx(1.0)
+    with pytest.raises(ValueError):
+        Identifier.fit({"m0": emb["m0"]})
+
+
+def test_identity_on_real_renders(small_pipeline):
+    """New renders of the small catalog's models (other viewpoints, lights and backgrounds than
+    the bank's), embedded as the pipeline embeds a detection, are identified."""
+    stage = small_pipeline.identity
+    assert stage is not None and stage.identifier is not None
+    assert sorted(stage.identifier.cad_ids) == sorted(small_pipeline.cache.models)
+    params = IdentityParams(sprites=4, crops_per_sprite=1, seed=99, backgrounds=8)
+    backgrounds = background_bank(params)
+    hits = []
+    for cad_id, mv in small_pipeline.cache.models.items():
+        small_pipeline.ensure_render_model(cad_id)
+        crops = model_crops(cad_id, mv.category, mv.hull, params, backgrounds)
+        for e in small_pipeline.pose_net.embed(crops):  # as PoseNetStage.predict(embed=True) embeds a detection
+            lp = stage.identifier.log_probs(e)
+            hits.append(max(lp, key=lp.get) == cad_id)
+    assert np.mean(hits) >= 0.75, hits
+
+
+def test_bank_is_reused_and_unknown_candidates_get_no_cue(small_pipeline, monkeypatch):
+    stage = small_pipeline.identity
+    ids = sorted(small_pipeline.cache.models)
+    files = sorted(p.name for p in stage.bank.dir.glob("*.npy"))
+    assert len(files) == len(ids)
+    # a second stage on the same cache directory loads the bank: nothing is rendered again
+    monkeypatch.setattr("workers.stages.identify.model_crops", lambda *a, **k: pytest.fail("re-embedded"))
+    again = IdentityStage(small_pipeline.settings.cache_dir, small_pipeline.pose_net, small_pipeline.ensure_render_model)
+    again.refresh(small_pipeline.cache.models, progress=False)
+    e = np.load(stage.bank.path(small_pipeline.cache.models[ids[0]].path.stem)).astype(np.float32).mean(0)
+    assert again.log_probs(e, ids) == stage.log_probs(e, ids)
+    lp = stage.log_probs(e, ids)
+    assert set(lp) == set(ids) and min(lp.values()) >= LOG_P_FLOOR and max(lp, key=lp.get) == ids[0]
+    assert stage.log_probs(e, ids + ["cad_not_in_the_bank"]) == {}
+    assert stage.log_probs(None, ids) == {}
+
+
+def test_a_detection_is_embedded_as_the_bank_is(small_pipeline):
+    from cad_store.views import bbox_crop
+
+    rgb = (np.random.default_rng(0).random((300, 400, 3)) * 255).astype(np.uint8)
+    box = (50.0, 60.0, 250.0, 280.0)
+    net = small_pipeline.pose_net
+    prior = net.predict(rgb, box, embed=True)
+    np.testing.assert_allclose(prior.embedding, net.embed(bbox_crop(rgb, box, net.config.input_size)[None])[0], atol=1e-5)
+    assert net.predict(rgb, box).embedding is None  # not asked: no mirror image is run

@@ -1,0 +1,165 @@
+"""Which catalog model a detection shows, judged by the rotation network's embedding.
+
+Near-twins of one category (a single and a double bed, an oven and a large oven) are where the
+fused scorer loses most (docs/BENCHMARKS.md "Identity cue"). The rotation network already reads
+every detection's crop; its embedding (the pooled backbone and the pooled attended map, 1152
+numbers for MobileNetV3-small) tells models apart well once a linear discriminant is fitted on
+crops of the catalog's own renders. Nothing is trained per catalog by gradient descent, so a
+model uploaded later joins as soon as its crops are embedded:
+
+* each model: `IdentityParams.sprites` colour renders at random viewpoints and lights
+  (workers/training/sprites.py), each pasted over a panorama crop as the pose network's training
+  crops are (workers/training/pose_crops.py), embedded once (the mean of the crop's and its
+  mirror image's embeddings, as a detection's is) and kept as float16 in the render cache
+  directory (`IdentityBank`);
+* the catalog: Fisher's linear discriminant with a shared within-model covariance,
+  score_c(x) = x' S^-1 m_c - m_c' S^-1 m_c / 2 on standardised embeddings (S ridge-regularised),
+  and log p(c | x) = score_c - logsumexp(score) (`Identifier`).
+
+The fused scorer gets log p of each candidate as one more input (workers/stages/rerank.py).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger("cadpose.identify")
+
+IDENTITY_VERSION = "identity-2"  # changes when the crops or the embedding change (2: mirror-averaged)
+
+
+@dataclass(frozen=True)
+class IdentityParams:
+    sprites: int = 64  # colour renders per model (48 / 96 / 147 crops a model measured: more is better)
+    crops_per_sprite: int = 3  # ... each pasted over this many backgrounds (cheap next to a render)
+    ridge: float = 1e-3  # added to the within-model covariance (standardised units; 1e-1 / 1e-2 / 1e-3 measured)
+    seed: int = 1  # the renders' viewpoints and lights (the training sprite bank uses 0)
+    backgrounds: int = 40  # panorama crops the pastes draw from
+
+
+class Identifier:
+    """Fisher's linear discriminant over the catalog's models (see the module docstring)."""
+
+    def __init__(self, cad_ids: list[str], mean: np.ndarray, scale: np.ndarray, weights: np.ndarray,
+                 bias: np.ndarray):
+        self.cad_ids = list(cad_ids)
+        self.mean, self.scale, self.weights, self.bias = mean, scale, weights, bias
+
+    @classmethod
+    def fit(cls, embeddings: dict[str, np.ndarray], ridge: float = IdentityParams.ridge) -> "Identifier":
+        """embeddings: cad_id -> (n, D) embeddings of that model's crops (n >= 1, two models at least)."""
+        if len(embeddings) < 2:
+            raise ValueError("identifying a model needs at least two models")
+        ids = sorted(embeddings)
+        X = np.concatenate([np.asarray(embeddings[c], np.float64) for c in ids])
+        y = np.concatenate([np.full(len(embeddings[c]), k) for k, c in enumerate(ids)])
+        mean, scale = X.mean(0), X.std(0) + 1e-4
+        Xs = (X - mean) / scale
+        M = np.stack([Xs[y == k].mean(0) for k in range(len(ids))])
+        within = Xs - M[y]
+        S = within.T @ within / len(Xs) + ridge * np.eye(Xs.shape[1])
+        W = np.linalg.solve(S, M.T).T  # (C, D): S^-1 m_c per row
+        return cls(ids, mean, scale, W, -0.5 * (W * M).sum(1))
+
+    def log_probs(self, embedding: np.ndarray) -> dict[str, float]:
+        """embedding (D,) -> cad_id -> log p(model | crop), over the models it was fitted on."""
+        s = ((np.asarray(embedding, np.float64) - self.mean) / self.scale) @ self.weights.T + self.bias
+        m = s.max()
+        lp = s - (m + np.log(np.exp(s - m).sum()))
+        return dict(zip(self.cad_ids, lp.tolist()))
+
+
+class IdentityBank:
+    """Per model its crops' embeddings, `<cache dir>/identity/<network>-<IDENTITY_VERSION>/<file key>.npy`."""
+
+    def __init__(self, cache_dir: Path, network_version: str, params: IdentityParams = IdentityParams()):
+        recipe = {k: v for k, v in asdict(params).items() if k != "ridge"}  # what the stored embeddings depend on
+        crops = hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()[:8]
+        self.dir = Path(cache_dir) / "identity" / f"{network_version}-{IDENTITY_VERSION}-{crops}"
+
+    def path(self, file_key: str) -> Path:
+        return self.dir / f"{file_key}.npy"
+
+    def load(self, file_key: str) -> np.ndarray | None:
+        p = self.path(file_key)
+        return np.load(p).astype(np.float32) if p.is_file() else None
+
+    def save(self, file_key: str, emb: np.ndarray) -> None:
+        p = self.path(file_key)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        tmp = p.with_suffix(f".{os.getpid()}.tmp.npy")  # workers of one host may embed the same model
+        np.save(tmp, emb.astype(np.float16))
+        tmp.replace(p)
+
+
+def model_crops(cad_id: str, category: str, hull: np.ndarray, params: IdentityParams, backgrounds) -> np.ndarray:
+    """(sprites * crops_per_sprite, S, S, 3) uint8 crops of one model already registered with the
+    process renderer, made as the pose network's training crops are (box jitter, occluders, colour
+    jitter, noise); deterministic in (cad_id, params.seed)."""
+    from workers.training.pose_crops import make_pose_crop
+    from workers.training.sprites import SpriteParams, render_sprites
+
+    sprites = render_sprites(cad_id, category, hull, SpriteParams(per_model=params.sprites, seed=params.seed))
+    rng = np.random.default_rng(np.random.SeedSequence([params.seed, int(cad_id.removeprefix("cad_")[:12], 16)]))
+    crops = [make_pose_crop([sprites], [category], backgrounds, rng)[0]
+             for _ in range(len(sprites.hw) * params.crops_per_sprite)]
+    return np.stack(crops)
+
+
+def background_bank(params: IdentityParams):
+    from workers.training.scenes import BackgroundBank
+
+    return BackgroundBank(np.random.default_rng(params.seed), n=params.backgrounds)
+
+
+class IdentityStage:
+    """The pipeline's identity cue: keeps the bank in step with the loaded models and answers
+    log p(model | crop) for a detection's embedding."""
+
+    def __init__(self, cache_dir: Path, pose_net, ensure_render_model, params: IdentityParams = IdentityParams()):
+        self.pose_net, self.ensure_render_model, self.params = pose_net, ensure_render_model, params
+        self.bank = IdentityBank(cache_dir, pose_net.version, params)
+        self.identifier: Identifier | None = None
+        self._fitted_on: frozenset = frozenset()
+        self._backgrounds = None
+
+    def refresh(self, models: dict, progress: bool = True) -> None:
+        """models: cad_id -> cad_store.cache.ModelViews (the render cache's loaded models). Embeds
+        the crops of models the bank lacks (~1 s each; the whole default catalog once, ~1.5 min)
+        and refits the discriminant when the set of models changed."""
+        from tqdm import tqdm
+
+        keys = {cad_id: mv.path.stem for cad_id, mv in models.items()}
+        if frozenset(keys.values()) == self._fitted_on:
+            return
+        missing = [c for c, k in keys.items() if not self.bank.path(k).is_file()]
+        for cad_id in tqdm(missing, desc="identity bank", unit="model", disable=not progress or len(missing) < 4):
+            mv = models[cad_id]
+            if self._backgrounds is None:
+                self._backgrounds = background_bank(self.params)
+            self.ensure_render_model(cad_id)
+            crops = model_crops(cad_id, mv.category, mv.hull, self.params, self._backgrounds)
+            self.bank.save(keys[cad_id], self.pose_net.embed(crops))
+        embeddings = {c: e for c, k in keys.items() if (e := self.bank.load(k)) is not None}
+        self.identifier = Identifier.fit(embeddings, self.params.ridge) if len(embeddings) >= 2 else None
+        self._fitted_on = frozenset(keys.values())
+        log.info("identity cue fitted on %d models (%d embedded now)", len(embeddings), len(missing))
+
+    def log_probs(self, embedding: np.ndarray | None, cad_ids: list[str]) -> dict[str, float]:
+        """cad_id -> log p for the candidates, or {} when any of them is unknown to the
+        discriminant (then no candidate gets the cue: a missing value must not count as unlikely)."""
+        if self.identifier is None or embedding is None:
+            return {}
+        lp = self.identifier.log_probs(embedding)
+        if any(c not in lp for c in cad_ids):
+            return {}
+        return {c: max(lp[c], LOG_P_FLOOR) for c in cad_ids}
+
+
+LOG_P_FLOOR = -10.0  # log p below this is "not this model" all the same (the discriminant is overconfident: -10 / -20 / none measured)
