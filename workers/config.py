@@ -41,8 +41,8 @@ class PipelineConfig:
     # fused scorer (workers/stages/rerank.py): conditional-logit weights of (refined IoU, silhouette
     # IoU, log(1 + inliers), s_AT, identity, ncc, colour, lab, hog, hist), fitted by `cadpose bench
     # fit-scorer` on the tuning sets (seeds 1 and 2)
-    fused_weights: tuple[float, ...] = (4.404, 4.559, 1.399, 2.798, 0.118, 0.934, 3.87, 9.529, 5.003, 3.621)
-    confidence_calibration: tuple[float, ...] = (0.24, 3.469, -2.755, -0.355)  # sigmoid(a z + b log share + c + d log n_placed)
+    fused_weights: tuple[float, ...] = (4.57, 2.985, 1.289, 2.847, 0.162, 1.103, 2.423, 8.981, 4.841, 3.802)
+    confidence_calibration: tuple[float, ...] = (0.227, 4.212, -1.781, -0.333)  # sigmoid(a z + b log share + c + d log n_placed)
     rerank_top: int = 4  # candidates placed and compared by rendering (measured 1-5 and all)
     rerank_extend_below: float = 0.8  # best placed one's confidence below this: place more ...
     rerank_extend_top: int = 10  # ... up to this many in all (measured: docs/BENCHMARKS.md)

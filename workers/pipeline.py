@@ -167,7 +167,7 @@ class Pipeline:
         for inst in instances:
             pred = self.pose_net.predict(img.rgb, inst.bbox, self.config.prior_top_bins, self.config.prior_radius,
                                          mirror=self.config.pose_net_mirror,
-                                         embed=self.identity is not None) if self.pose_net else None
+                                         mask=inst.mask if self.identity is not None else None) if self.pose_net else None
             inst = self._fuse_categories(inst, pred)
             cats = categories if options.category else self._detected_categories(inst, categories)
             confident = pred is not None and self.config.pose_prior and pred.mass >= self.config.prior_min_mass

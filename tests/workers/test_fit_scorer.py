@@ -37,6 +37,19 @@ def test_conditional_logit_hand_value_one_step():
     assert fit_conditional_logit([(X, y)], l2=0.0, iters=1)[0] == pytest.approx(1.0)
 
 
+def test_conditional_logit_on_separable_groups_stops_at_the_penalised_optimum():
+    # the true row always ahead by 2 on the one feature: only the L2 term bounds w. The optimum
+    # solves l2 w = 2 (1 - sigmoid(2 w)) (derivative of -log sigmoid(2 w) + l2 w^2 / 2)
+    X, y = np.array([[1.0], [-1.0]]), np.array([1.0, 0.0])
+    l2 = 0.01
+    lo, hi = 0.0, 1000.0
+    for _ in range(200):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if l2 * mid < 2 / (1 + np.exp(2 * mid)) else (lo, mid)
+    w = fit_conditional_logit([(X, y)] * 5, l2=l2 * 5)  # five groups, penalty scaled alike
+    assert w[0] == pytest.approx(lo, rel=1e-4) and np.isfinite(w).all()
+
+
 def _cand(cad_id, sil_iou, refined_iou):
     return {"cad_id": cad_id, "inliers": 0, "s_at": 0.0, "rank_at": 0.0, "sil_iou": sil_iou, "identity": 0.0,
             "refined_iou": refined_iou, "ncc": 0.0, "colour": 0.0, "lab": 0.0, "hog": 0.0, "hist": 0.0}

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from workers.stages.identify import LOG_P_FLOOR, Identifier, IdentityParams, IdentityStage, background_bank, model_crops
+from workers.stages.identify import LOG_P_FLOOR, Identifier, IdentityParams, IdentityStage, model_crops
 
 
 def test_discriminant_by_hand():
@@ -37,12 +37,11 @@ def test_identity_on_real_renders(small_pipeline):
     stage = small_pipeline.identity
     assert stage is not None and stage.identifier is not None
     assert sorted(stage.identifier.cad_ids) == sorted(small_pipeline.cache.models)
-    params = IdentityParams(sprites=4, crops_per_sprite=1, seed=99, backgrounds=8)
-    backgrounds = background_bank(params)
+    params = IdentityParams(sprites=4, crops_per_sprite=1, seed=99)
     hits = []
     for cad_id, mv in small_pipeline.cache.models.items():
         small_pipeline.ensure_render_model(cad_id)
-        crops = model_crops(cad_id, mv.category, mv.hull, params, backgrounds)
+        crops = model_crops(cad_id, mv.category, mv.hull, params)
         for e in small_pipeline.pose_net.embed(crops):  # as PoseNetStage.predict(embed=True) embeds a detection
             lp = stage.identifier.log_probs(e)
             hits.append(max(lp, key=lp.get) == cad_id)
@@ -68,10 +67,20 @@ def test_bank_is_reused_and_unknown_candidates_get_no_cue(small_pipeline, monkey
 
 def test_a_detection_is_embedded_as_the_bank_is(small_pipeline):
     from cad_store.views import bbox_crop
+    from workers.stages.pose_net import MASK_FILL, masked_crop
 
-    rgb = (np.random.default_rng(0).random((300, 400, 3)) * 255).astype(np.uint8)
-    box = (50.0, 60.0, 250.0, 280.0)
+    rng = np.random.default_rng(0)
+    rgb = (rng.random((300, 400, 3)) * 255).astype(np.uint8)
+    mask = np.zeros((300, 400), bool)
+    mask[80:260, 70:230] = True
+    box = (70.0, 80.0, 230.0, 260.0)
     net = small_pipeline.pose_net
-    prior = net.predict(rgb, box, embed=True)
-    np.testing.assert_allclose(prior.embedding, net.embed(bbox_crop(rgb, box, net.config.input_size)[None])[0], atol=1e-5)
-    assert net.predict(rgb, box).embedding is None  # not asked: no mirror image is run
+    n = net.config.input_size
+    prior = net.predict(rgb, box, mask=mask)
+    crop_mask = bbox_crop(mask.astype(np.uint8) * 255, box, n) > 127
+    masked = masked_crop(bbox_crop(rgb, box, n), crop_mask)
+    assert (masked[~crop_mask] == MASK_FILL).all() and crop_mask.mean() > 0.3
+    np.testing.assert_allclose(prior.embedding, net.embed(masked[None])[0], atol=1e-4)
+    plain = net.predict(rgb, box)
+    assert plain.embedding is None  # no mask: no identity rows run
+    assert plain.angles == pytest.approx(prior.angles, abs=1e-3)  # the rotation is the unmasked crop's

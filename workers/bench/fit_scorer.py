@@ -85,10 +85,16 @@ def fit_conditional_logit(groups: list[tuple[np.ndarray, np.ndarray]], l2: float
                           iters: int = 100) -> np.ndarray:
     """Newton for p(j | group) = softmax_j(X w) over each group's rows X (n_j, d), y (n_j,) 1 at
     the true row(s); groups without one carry no information and are skipped. Maximises the
-    log-likelihood of the true row less l2 / 2 |w|^2."""
+    log-likelihood of the true row less l2 / 2 |w|^2; each Newton step is halved until the
+    objective improves (a near-separating feature otherwise overshoots without end)."""
     groups = [(X, y) for X, y in groups if y.any()]
     d = groups[0][0].shape[1]
+
+    def loss(w):
+        return 0.5 * l2 * w @ w - sum(y @ log_shares(X @ w) / y.sum() for X, y in groups)
+
     w = np.zeros(d)
+    f = loss(w)
     for _ in range(iters):
         g, H = l2 * w, l2 * np.eye(d)
         for X, y in groups:
@@ -97,8 +103,13 @@ def fit_conditional_logit(groups: list[tuple[np.ndarray, np.ndarray]], l2: float
             g += m - y @ X / y.sum()
             H += (X * p[:, None]).T @ X - np.outer(m, m)
         step = np.linalg.solve(H, g)
-        w -= step
-        if np.abs(step).max() < 1e-9:
+        t = 1.0
+        while t > 1e-6 and (f_new := loss(w - t * step)) > f:
+            t /= 2
+        if t <= 1e-6:
+            break
+        w, f = w - t * step, f_new
+        if np.abs(t * step).max() < 1e-9:
             break
     return w
 

@@ -354,10 +354,11 @@ class PoseNet(nn.Module):
     def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
         """image: (B, 3, S, S) float RGB 0..255 (S = config.input_size; any multiple of 32 works).
         -> {azimuth,elevation,inplane}_{logits,offset} (B, n_bins), feature (B, C) pooled backbone
-        (the PoseNCE embedding), pooled (B, C) the attended map the predictor reads, pooled; and where built:
+        (the PoseNCE embedding), feature_max (B, C) its max-pooled map, pooled (B, C) the attended
+        map the predictor reads, pooled; and where built:
         vuf_*_logits, vuf_weight (B, 3), category_logits."""
         x = self.features((image - self.mean) / self.std)
-        out: dict[str, torch.Tensor] = {"feature": x.mean((2, 3))}
+        out: dict[str, torch.Tensor] = {"feature": x.mean((2, 3)), "feature_max": x.amax((2, 3))}
         if self.vuf is not None:
             v = self.vuf(out["feature"], tuple(x.shape[-2:]))
             out.update({k: t for k, t in v.items() if k.startswith("vuf_")})

@@ -2,16 +2,17 @@
 
 Near-twins of one category (a single and a double bed, an oven and a large oven) are where the
 fused scorer loses most (docs/BENCHMARKS.md "Identity cue"). The rotation network already reads
-every detection's crop; its embedding (the pooled backbone and the pooled attended map, 1152
-numbers for MobileNetV3-small) tells models apart well once a linear discriminant is fitted on
-crops of the catalog's own renders. Nothing is trained per catalog by gradient descent, so a
-model uploaded later joins as soon as its crops are embedded:
+every detection's crop; its embedding of the crop with the background greyed out by the
+detection's mask (the backbone map mean- and max-pooled and the attended map mean-pooled, 1728
+numbers for MobileNetV3-small; workers/stages/pose_net.py) tells models apart well once a linear
+discriminant is fitted on crops of the catalog's own renders. Nothing is trained per catalog by
+gradient descent, so a model uploaded later joins as soon as its crops are embedded:
 
 * each model: `IdentityParams.sprites` colour renders at random viewpoints and lights
-  (workers/training/sprites.py), each pasted over a panorama crop as the pose network's training
-  crops are (workers/training/pose_crops.py), embedded once (the mean of the crop's and its
-  mirror image's embeddings, as a detection's is) and kept as float16 in the render cache
-  directory (`IdentityBank`);
+  (workers/training/sprites.py), each pasted over the same grey as the pose network's training
+  crops are pasted over panoramas (workers/training/pose_crops.py), embedded once (the mean of
+  the crop's and its mirror image's embeddings, as a detection's is) and kept as float16 in the
+  render cache directory (`IdentityBank`);
 * the catalog: Fisher's linear discriminant with a shared within-model covariance,
   score_c(x) = x' S^-1 m_c - m_c' S^-1 m_c / 2 on standardised embeddings (S ridge-regularised),
   and log p(c | x) = score_c - logsumexp(score) (`Identifier`).
@@ -31,7 +32,7 @@ import numpy as np
 
 log = logging.getLogger("cadpose.identify")
 
-IDENTITY_VERSION = "identity-2"  # changes when the crops or the embedding change (2: mirror-averaged)
+IDENTITY_VERSION = "identity-3"  # changes when the crops or the embedding change (2: mirror-averaged, 3: masked, + max-pooled)
 
 
 @dataclass(frozen=True)
@@ -40,7 +41,6 @@ class IdentityParams:
     crops_per_sprite: int = 3  # ... each pasted over this many backgrounds (cheap next to a render)
     ridge: float = 1e-3  # added to the within-model covariance (standardised units; 1e-1 / 1e-2 / 1e-3 measured)
     seed: int = 1  # the renders' viewpoints and lights (the training sprite bank uses 0)
-    backgrounds: int = 40  # panorama crops the pastes draw from
 
 
 class Identifier:
@@ -98,10 +98,22 @@ class IdentityBank:
         tmp.replace(p)
 
 
-def model_crops(cad_id: str, category: str, hull: np.ndarray, params: IdentityParams, backgrounds) -> np.ndarray:
+class UniformBackground:
+    """What a detection's masked crop has off the object (pose_net.masked_crop), as the
+    background a model's crops are pasted on."""
+
+    def sample(self, rng, W: int, H: int) -> np.ndarray:
+        from workers.stages.pose_net import MASK_FILL
+
+        return np.full((H, W, 3), MASK_FILL, np.float32)
+
+
+def model_crops(cad_id: str, category: str, hull: np.ndarray, params: IdentityParams,
+                backgrounds=UniformBackground()) -> np.ndarray:
     """(sprites * crops_per_sprite, S, S, 3) uint8 crops of one model already registered with the
     process renderer, made as the pose network's training crops are (box jitter, occluders, colour
-    jitter, noise); deterministic in (cad_id, params.seed)."""
+    jitter, noise) over `backgrounds` (anything with sample(rng, W, H)); deterministic in
+    (cad_id, params.seed)."""
     from workers.training.pose_crops import make_pose_crop
     from workers.training.sprites import SpriteParams, render_sprites
 
@@ -110,12 +122,6 @@ def model_crops(cad_id: str, category: str, hull: np.ndarray, params: IdentityPa
     crops = [make_pose_crop([sprites], [category], backgrounds, rng)[0]
              for _ in range(len(sprites.hw) * params.crops_per_sprite)]
     return np.stack(crops)
-
-
-def background_bank(params: IdentityParams):
-    from workers.training.scenes import BackgroundBank
-
-    return BackgroundBank(np.random.default_rng(params.seed), n=params.backgrounds)
 
 
 class IdentityStage:
@@ -127,7 +133,6 @@ class IdentityStage:
         self.bank = IdentityBank(cache_dir, pose_net.version, params)
         self.identifier: Identifier | None = None
         self._fitted_on: frozenset = frozenset()
-        self._backgrounds = None
 
     def refresh(self, models: dict, progress: bool = True) -> None:
         """models: cad_id -> cad_store.cache.ModelViews (the render cache's loaded models). Embeds
@@ -141,10 +146,8 @@ class IdentityStage:
         missing = [c for c, k in keys.items() if not self.bank.path(k).is_file()]
         for cad_id in tqdm(missing, desc="identity bank", unit="model", disable=not progress or len(missing) < 4):
             mv = models[cad_id]
-            if self._backgrounds is None:
-                self._backgrounds = background_bank(self.params)
             self.ensure_render_model(cad_id)
-            crops = model_crops(cad_id, mv.category, mv.hull, self.params, self._backgrounds)
+            crops = model_crops(cad_id, mv.category, mv.hull, self.params)
             self.bank.save(keys[cad_id], self.pose_net.embed(crops))
         embeddings = {c: e for c, k in keys.items() if (e := self.bank.load(k)) is not None}
         self.identifier = Identifier.fit(embeddings, self.params.ridge) if len(embeddings) >= 2 else None

@@ -22,6 +22,15 @@ from workers.nets.posenet import PoseNet, PoseNetConfig, decode_angles, mirror_a
 from workers.nets.weights import SHIPPED_DIR, load_network
 
 
+MASK_FILL = 127  # the grey that replaces everything off the object in an identity crop
+
+
+def masked_crop(crop: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """The crop with every pixel off the mask set to MASK_FILL: the identity cue compares the
+    object, not its background (87.6 instead of 82.9 % of ground-truth crops identified)."""
+    return np.where(mask[..., None], crop, np.uint8(MASK_FILL))
+
+
 def default_weights() -> Path:
     return SHIPPED_DIR / "posenet-v4.safetensors"
 
@@ -32,7 +41,7 @@ class ViewPrior:
     views: tuple[int, ...]  # cached view indices to search (top bins and their neighbours)
     mass: float  # probability the top bins hold
     category_probs: dict[str, float] | None
-    embedding: np.ndarray | None = None  # the crop's embedding (PoseNetStage.embedding_of), for workers/stages/identify.py
+    embedding: np.ndarray | None = None  # the masked crop's embedding (PoseNetStage.embed), for workers/stages/identify.py
 
 
 class PoseNetStage:
@@ -44,23 +53,26 @@ class PoseNetStage:
         self.version = f"{self.config.version}-{self.config.variant}-{Path(weights).stem}"
 
     def predict(self, rgb: np.ndarray, bbox, top_k: int = 4, radius: int = 1, mirror: bool = False,
-                embed: bool = False) -> ViewPrior:
+                mask: np.ndarray | None = None) -> ViewPrior:
         """rgb: the work image; bbox: the detection's box (work px, pixel-edge). mirror: also run
-        the crop's left-right mirror image and average the two (posenet.mirror_average). embed:
-        also give the crop's embedding, the mean of the crop's and its mirror image's (the
-        identity cue: 74 -> 81 % of ground-truth crops identified, docs/BENCHMARKS.md)."""
-        crop = bbox_crop(rgb, bbox, self.config.input_size)
-        x = torch.from_numpy(np.ascontiguousarray(crop)).permute(2, 0, 1)[None].float().to(self.device)
+        the crop's left-right mirror image and average the two (posenet.mirror_average). mask: the
+        detection's mask (work image, bool): also give the embedding of the crop with everything
+        off the mask grey (`masked_crop`, `embed`), for the identity cue, in the same batch."""
+        n = self.config.input_size
+        crop = bbox_crop(rgb, bbox, n)
+        rows = [crop] + ([crop[:, ::-1]] if mirror else [])  # one batch: the crop, [its mirror image],
+        if mask is not None:  # [the masked crop and its mirror image]
+            masked = masked_crop(crop, bbox_crop(mask.astype(np.uint8) * 255, bbox, n) > 127)
+            rows += [masked, masked[:, ::-1]]
+        x = torch.from_numpy(np.ascontiguousarray(np.stack(rows))).permute(0, 3, 1, 2).float().to(self.device)
         embedding = None
         with torch.inference_mode():
-            if mirror or embed:
-                both = self.model(torch.cat([x, x.flip(-1)]))
-                first = {k: v[:1] for k, v in both.items()}
-                out = mirror_average(first, {k: v[1:] for k, v in both.items()}) if mirror else first
-                if embed:
-                    embedding = self.embedding_of(both).mean(0)
-            else:
-                out = self.model(x)
+            all_out = self.model(x)
+        out = {name: v[:1] for name, v in all_out.items()}
+        if mirror:
+            out = mirror_average(out, {name: v[1:2] for name, v in all_out.items()})
+        if mask is not None:
+            embedding = self.embedding_of(all_out)[-2:].mean(0)
         angles = tuple(float(v) for v in decode_angles(out)[0].cpu())
         pairs, probs = top_bins(out, top_k)
         views: list[int] = []
@@ -76,9 +88,10 @@ class PoseNetStage:
 
     @staticmethod
     def embedding_of(out: dict) -> np.ndarray:
-        """(B, D) float32: the pooled backbone and the pooled attended map side by side (the
-        identity cue's input)."""
-        return torch.cat([out["feature"], out["pooled"]], 1).float().cpu().numpy()
+        """(B, D) float32: the backbone map mean- and max-pooled and the attended map mean-pooled,
+        side by side (the identity cue's input; the max-pooled part: 82.9 -> 84.4 % of
+        ground-truth crops identified, docs/BENCHMARKS.md)."""
+        return torch.cat([out["feature"], out["feature_max"], out["pooled"]], 1).float().cpu().numpy()
 
     def embed(self, crops: np.ndarray, batch: int = 32) -> np.ndarray:
         """crops (N, S, S, 3) uint8 RGB at the network's input size -> (N, D) embeddings, each the
