@@ -42,7 +42,7 @@ def test_conditional_logit_on_separable_groups_stops_at_the_penalised_optimum():
     # solves l2 w = 2 (1 - sigmoid(2 w)) (derivative of -log sigmoid(2 w) + l2 w^2 / 2)
     X, y = np.array([[1.0], [-1.0]]), np.array([1.0, 0.0])
     l2 = 0.01
-    lo, hi = 0.0, 1000.0
+    lo, hi = 0.0, 100.0
     for _ in range(200):
         mid = (lo + hi) / 2
         lo, hi = (mid, hi) if l2 * mid < 2 / (1 + np.exp(2 * mid)) else (lo, mid)

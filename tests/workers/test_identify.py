@@ -84,3 +84,26 @@ def test_a_detection_is_embedded_as_the_bank_is(small_pipeline):
     plain = net.predict(rgb, box)
     assert plain.embedding is None  # no mask: no identity rows run
     assert plain.angles == pytest.approx(prior.angles, abs=1e-3)  # the rotation is the unmasked crop's
+
+
+def test_a_model_that_becomes_ready_later_joins(small_pipeline, monkeypatch, tmp_path):
+    """Only the new model is embedded; the discriminant is refitted over all of them."""
+    import shutil
+
+    import workers.stages.identify as identify
+
+    models = small_pipeline.cache.models
+    ids = sorted(models)
+    stage = IdentityStage(tmp_path, small_pipeline.pose_net, small_pipeline.ensure_render_model)
+    stage.bank.dir.mkdir(parents=True)
+    for cad_id in ids[:-1]:  # the bank already holds every model but the last
+        key = models[cad_id].path.stem
+        shutil.copy(small_pipeline.identity.bank.path(key), stage.bank.path(key))
+    embedded = []
+    real = identify.model_crops
+    monkeypatch.setattr(identify, "model_crops", lambda cad_id, *a, **k: embedded.append(cad_id) or real(cad_id, *a, **k))
+    stage.refresh({c: models[c] for c in ids[:-1]}, progress=False)
+    assert embedded == [] and sorted(stage.identifier.cad_ids) == ids[:-1]
+    stage.refresh(models, progress=False)
+    assert embedded == [ids[-1]] and sorted(stage.identifier.cad_ids) == ids
+    assert stage.bank.path(models[ids[-1]].path.stem).is_file()
