@@ -226,6 +226,13 @@ def cmd_bench(args) -> int:
 
         s = _settings().model_copy(update={"detector": args.detector, "detector_weights": args.weights})
         evaluate_detector(Path(args.set), make_detector(s), limit=args.limit, hint=not args.no_hint)
+    elif args.action == "identity":
+        from workers.bench.identity_eval import evaluate_identity, identity_table
+        from workers.pipeline import Pipeline
+
+        pipeline = Pipeline(settings=_settings())
+        res = evaluate_identity(Path(args.set), pipeline, limit=args.limit)
+        print(identity_table(res, len(pipeline.identity.identifier.cad_ids)))
     elif args.action == "pose":
         from workers.bench.pose_eval import evaluate_pose, format_pose_table
         from workers.stages.pose_net import PoseNetStage, default_weights
@@ -429,6 +436,9 @@ def build_parser() -> argparse.ArgumentParser:
     bd.add_argument("--weights", help="weights file (default: the shipped one for net)")
     bd.add_argument("--limit", type=int)
     bd.add_argument("--no-hint", action="store_true", help="skip the client-bbox pass")
+    bi = bsub.add_parser("identity", help="identity cue alone: which model the masked crop's embedding names")
+    bi.add_argument("--set", default="out/bench/default")
+    bi.add_argument("--limit", type=int)
     bp = bsub.add_parser("pose", help="rotation network alone (GT boxes): Acc30 / MedErr per category")
     bp.add_argument("--set", default="out/bench/default")
     bp.add_argument("--weights", nargs="*", help="PoseNet weights files, one table row each (default: shipped)")

@@ -81,6 +81,7 @@ def test_a_detection_is_embedded_as_the_bank_is(small_pipeline):
     masked = masked_crop(bbox_crop(rgb, box, n), crop_mask)
     assert (masked[~crop_mask] == MASK_FILL).all() and crop_mask.mean() > 0.3
     np.testing.assert_allclose(prior.embedding, net.embed(masked[None])[0], atol=1e-4)
+    np.testing.assert_allclose(prior.embedding, net.embed_detection(rgb, box, mask), atol=1e-4)
     plain = net.predict(rgb, box)
     assert plain.embedding is None  # no mask: no identity rows run
     assert plain.angles == pytest.approx(prior.angles, abs=1e-3)  # the rotation is the unmasked crop's
@@ -107,3 +108,18 @@ def test_a_model_that_becomes_ready_later_joins(small_pipeline, monkeypatch, tmp
     stage.refresh(models, progress=False)
     assert embedded == [ids[-1]] and sorted(stage.identifier.cad_ids) == ids
     assert stage.bank.path(models[ids[-1]].path.stem).is_file()
+
+
+def test_bench_identity_on_a_rendered_set(small_pipeline, tmp_path):
+    from workers.bench.identity_eval import evaluate_identity, identity_table
+    from workers.bench.make import make_test_set
+
+    set_dir = make_test_set(small_pipeline.catalog, tmp_path / "set", 8, 5, progress=False)
+    res = evaluate_identity(set_dir, small_pipeline)
+    n = len(res["gt"])
+    assert n >= 6 and len(res["detected"]) == n and len(res["category"]) == n
+    # six models, true boxes and masks of real renders: nearly all named right, categories all
+    assert np.mean([r["top1"] for r in res["gt"]]) >= 0.65 and all(r["top5"] for r in res["gt"])
+    assert np.mean([r["category"] for r in res["gt"]]) >= 0.85
+    table = identity_table(res, len(small_pipeline.identity.identifier.cad_ids))
+    assert "| ground-truth box and mask |" in table and "| chair |" in table

@@ -62,7 +62,7 @@ class PoseNetStage:
         crop = bbox_crop(rgb, bbox, n)
         rows = [crop] + ([crop[:, ::-1]] if mirror else [])  # one batch: the crop, [its mirror image],
         if mask is not None:  # [the masked crop and its mirror image]
-            masked = masked_crop(crop, bbox_crop(mask.astype(np.uint8) * 255, bbox, n) > 127)
+            masked = self._masked_crop(crop, bbox, mask)
             rows += [masked, masked[:, ::-1]]
         x = torch.from_numpy(np.ascontiguousarray(np.stack(rows))).permute(0, 3, 1, 2).float().to(self.device)
         embedding = None
@@ -85,6 +85,14 @@ class PoseNetStage:
             p = out["category_logits"][0].softmax(-1).cpu().numpy()
             cat = {c: float(q) for c, q in zip(self.config.categories, p)}
         return ViewPrior(angles, tuple(views), float(probs[0].sum()), cat, embedding)
+
+    def _masked_crop(self, crop: np.ndarray, bbox, mask: np.ndarray) -> np.ndarray:
+        return masked_crop(crop, bbox_crop(mask.astype(np.uint8) * 255, bbox, self.config.input_size) > 127)
+
+    def embed_detection(self, rgb: np.ndarray, bbox, mask: np.ndarray) -> np.ndarray:
+        """The identity embedding predict(mask=...) gives, alone (benchmarks)."""
+        crop = bbox_crop(rgb, bbox, self.config.input_size)
+        return self.embed(self._masked_crop(crop, bbox, mask)[None])[0]
 
     @staticmethod
     def embedding_of(out: dict) -> np.ndarray:
