@@ -32,7 +32,7 @@ def test_discriminant_separates_clusters_and_needs_two_models():
 
 
 def test_identity_on_real_renders(small_pipeline):
-    """New renders of the small catalog's models (other viewpoints, lights and backgrounds than
+    """New renders of the small catalog's models (other viewpoints, lights and jitter than
     the bank's), embedded as the pipeline embeds a detection, are identified."""
     stage = small_pipeline.identity
     assert stage is not None and stage.identifier is not None
@@ -42,7 +42,7 @@ def test_identity_on_real_renders(small_pipeline):
     for cad_id, mv in small_pipeline.cache.models.items():
         small_pipeline.ensure_render_model(cad_id)
         crops = model_crops(cad_id, mv.category, mv.hull, params)
-        for e in small_pipeline.pose_net.embed(crops):  # as PoseNetStage.predict(embed=True) embeds a detection
+        for e in small_pipeline.pose_net.embed(crops):  # mirror-averaged, as predict(mask=...) embeds a detection
             lp = stage.identifier.log_probs(e)
             hits.append(max(lp, key=lp.get) == cad_id)
     assert np.mean(hits) >= 0.75, hits

@@ -1,7 +1,7 @@
 """Which catalog model a detection shows, judged by the rotation network's embedding.
 
 Near-twins of one category (a single and a double bed, an oven and a large oven) are where the
-fused scorer loses most (docs/BENCHMARKS.md "Identity cue"). The rotation network already reads
+fused scorer loses most (docs/BENCHMARKS.md, "The identity cue"). The rotation network already reads
 every detection's crop; its embedding of the crop with the background greyed out by the
 detection's mask (the backbone map mean- and max-pooled and the attended map mean-pooled, 1728
 numbers for MobileNetV3-small; workers/stages/pose_net.py) tells models apart well once a linear
@@ -9,10 +9,11 @@ discriminant is fitted on crops of the catalog's own renders. Nothing is trained
 gradient descent, so a model uploaded later joins as soon as its crops are embedded:
 
 * each model: `IdentityParams.sprites` colour renders at random viewpoints and lights
-  (workers/training/sprites.py), each pasted over the same grey as the pose network's training
-  crops are pasted over panoramas (workers/training/pose_crops.py), embedded once (the mean of
-  the crop's and its mirror image's embeddings, as a detection's is) and kept as float16 in the
-  render cache directory (`IdentityBank`);
+  (workers/training/sprites.py), each pasted over uniform grey, the way the pose network's
+  training crops are pasted over panoramas (workers/training/pose_crops.py: box jitter,
+  occluders, colour jitter), embedded once (the mean of the crop's and its mirror image's
+  embeddings, as a detection's is) and kept as float16 in the render cache directory
+  (`IdentityBank`);
 * the catalog: Fisher's linear discriminant with a shared within-model covariance,
   score_c(x) = x' S^-1 m_c - m_c' S^-1 m_c / 2 on standardised embeddings (S ridge-regularised),
   and log p(c | x) = score_c - logsumexp(score) (`Identifier`).
@@ -38,7 +39,7 @@ IDENTITY_VERSION = "identity-3"  # changes when the crops or the embedding chang
 @dataclass(frozen=True)
 class IdentityParams:
     sprites: int = 64  # colour renders per model (48 / 96 / 147 crops a model measured: more is better)
-    crops_per_sprite: int = 3  # ... each pasted over this many backgrounds (cheap next to a render)
+    crops_per_sprite: int = 3  # ... each pasted this many times, jittered anew (cheap next to a render; 5 measured: no gain)
     ridge: float = 1e-3  # added to the within-model covariance (standardised units; 1e-1 / 1e-2 / 1e-3 measured)
     seed: int = 1  # the renders' viewpoints and lights (the training sprite bank uses 0)
 

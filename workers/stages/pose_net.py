@@ -103,7 +103,7 @@ class PoseNetStage:
 
     def embed(self, crops: np.ndarray, batch: int = 32) -> np.ndarray:
         """crops (N, S, S, 3) uint8 RGB at the network's input size -> (N, D) embeddings, each the
-        mean of the crop's and its mirror image's, as predict(embed=True) gives."""
+        mean of the crop's and its mirror image's, as predict(mask=...) gives for a detection."""
         parts = []
         for k in range(0, len(crops), batch):
             x = torch.from_numpy(np.ascontiguousarray(crops[k:k + batch])).permute(0, 3, 1, 2).float().to(self.device)
