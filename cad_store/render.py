@@ -176,15 +176,15 @@ class Renderer:
             depth = renderer.render(scene, flags=pr.RenderFlags.DEPTH_ONLY)
             return None, depth.astype(np.float32)
 
-
     def render_flat(self, key: str, T_cam_from_canon: np.ndarray, K: np.ndarray, width: int, height: int,
                     light: Light = HEADLIGHT, supersample: int = 2) -> tuple[np.ndarray, np.ndarray]:
         """A cheap colour render for comparing with a photo: (rgb (H, W, 3) uint8, mask (H, W) bool).
-        Raw GL (one draw call, pyrender's shading of vertex colours; 2x supersampled ~2.4-3.3 ms
-        against pyrender's 8-12 ms mean, side by side) when available, else pyrender's colour render and its depth > 0. supersample: the
-        raw render is drawn that many times larger and area-averaged (mask: coverage >= 1/2), in
-        place of pyrender's 4x multisampling (measured: tuning-set top-1 78.1 % at 1, 79.2 % at 2,
-        79.9 % with pyrender's renders; docs/BENCHMARKS.md)."""
+        Raw GL when available: one draw call with pyrender's shading of vertex colours, 2x
+        supersampled in 2.4-3.3 ms against pyrender's 8-12 ms (side by side). Otherwise pyrender's
+        colour render and its depth > 0. supersample: the raw render is drawn that many times
+        larger and area-averaged (mask: coverage >= 1/2), in place of pyrender's 4x multisampling
+        (tuning-set top-1 78.1 % at 1, 79.2 % at 2, 79.9 % with pyrender's renders;
+        docs/BENCHMARKS.md)."""
         with self._lock:
             self._ensure(width, height)
             if self._raw is not None:

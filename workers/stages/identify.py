@@ -116,10 +116,10 @@ def model_crops(cad_id: str, category: str, hull: np.ndarray, params: IdentityPa
     jitter, noise) over `backgrounds` (anything with sample(rng, W, H)); deterministic in
     (cad_id, params.seed)."""
     from workers.training.pose_crops import make_pose_crop
-    from workers.training.sprites import SpriteParams, render_sprites
+    from workers.training.sprites import SpriteParams, model_rng, render_sprites
 
     sprites = render_sprites(cad_id, category, hull, SpriteParams(per_model=params.sprites, seed=params.seed))
-    rng = np.random.default_rng(np.random.SeedSequence([params.seed, int(cad_id.removeprefix("cad_")[:12], 16)]))
+    rng = model_rng(cad_id, params.seed)
     crops = [make_pose_crop([sprites], [category], backgrounds, rng)[0]
              for _ in range(len(sprites.hw) * params.crops_per_sprite)]
     return np.stack(crops)

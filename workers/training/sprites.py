@@ -76,9 +76,15 @@ def _fill_edges(rgb: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return np.where(inner[..., None] > 0, rgb, np.clip(fill + 0.5, 0, 255).astype(np.uint8))
 
 
+def model_rng(cad_id: str, seed: int) -> np.random.Generator:
+    """A generator that depends on the model's content id and a run seed only (not on which
+    other models exist or the order they are visited in)."""
+    return np.random.default_rng(np.random.SeedSequence([seed, int(cad_id.removeprefix("cad_")[:12], 16)]))
+
+
 def render_sprites(cad_id: str, category: str, hull: np.ndarray, params: SpriteParams) -> SpriteSet:
     """Render params.per_model sprites of a model already registered with the process renderer."""
-    rng = np.random.default_rng(np.random.SeedSequence([params.seed, int(cad_id.removeprefix("cad_")[:12], 16)]))
+    rng = model_rng(cad_id, params.seed)
     S = params.size
     pad = S // 8
     W = H = S + 2 * pad
