@@ -227,12 +227,24 @@ def cmd_bench(args) -> int:
         s = _settings().model_copy(update={"detector": args.detector, "detector_weights": args.weights})
         evaluate_detector(Path(args.set), make_detector(s), limit=args.limit, hint=not args.no_hint)
     elif args.action == "identity":
+        from dataclasses import replace
+
         from workers.bench.identity_eval import evaluate_identity, identity_table
+        from workers.config import DEFAULT_CONFIG, parse_overrides
         from workers.pipeline import Pipeline
 
-        pipeline = Pipeline(settings=_settings())
+        pipeline = Pipeline(settings=_settings(), config=replace(DEFAULT_CONFIG, **parse_overrides(args.config)))
+        if pipeline.identity is None:
+            raise SystemExit("bench identity measures the identity cue: it needs the rotation network and identity=true")
         res = evaluate_identity(Path(args.set), pipeline, limit=args.limit)
         print(identity_table(res, len(pipeline.identity.identifier.cad_ids)))
+    elif args.action == "multi":
+        from workers.bench.multi_eval import evaluate_multi, multi_tables
+        from workers.pipeline import Pipeline
+
+        ensure_ready()
+        res = evaluate_multi(Path(args.set), Pipeline(settings=_settings()), limit=args.limit, max_objects=args.max_objects)
+        print(multi_tables(res) + f"\n\nwall time: {res['seconds']:.0f} s")
     elif args.action == "pose":
         from workers.bench.pose_eval import evaluate_pose, format_pose_table
         from workers.stages.pose_net import PoseNetStage, default_weights
@@ -439,6 +451,11 @@ def build_parser() -> argparse.ArgumentParser:
     bi = bsub.add_parser("identity", help="identity cue alone: which model the masked crop's embedding names")
     bi.add_argument("--set", default="out/bench/default")
     bi.add_argument("--limit", type=int)
+    bi.add_argument("--config", nargs="*", default=[], metavar="FIELD=JSON", help="PipelineConfig overrides (workers/config.py)")
+    bm = bsub.add_parser("multi", help="end to end on photos with several objects: found, model, pose per object")
+    bm.add_argument("--set", default="out/bench/multi")
+    bm.add_argument("--limit", type=int)
+    bm.add_argument("--max-objects", type=int, default=3)
     bp = bsub.add_parser("pose", help="rotation network alone (GT boxes): Acc30 / MedErr per category")
     bp.add_argument("--set", default="out/bench/default")
     bp.add_argument("--weights", nargs="*", help="PoseNet weights files, one table row each (default: shipped)")

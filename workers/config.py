@@ -11,6 +11,7 @@ class PipelineConfig:
     # detect
     detect_candidates: int = 3  # proposals verified against the catalog's silhouettes (no client bbox)
     detector_category_min: float = 0.2  # search a category the detector gives at least this probability
+    fallback_detector: bool = False  # when no detection is verified, try the classical detector's proposals
     # pose (rotation search over cached silhouettes)
     coarse_inplane_step: float = 15.0  # degrees; query silhouettes rotated over the full circle
     inplane_range: float = 180.0  # search |inplane| <= this (photos are mostly upright; 180 = all)

@@ -76,6 +76,7 @@ class Pipeline:
         self.rank_all_scorers = False  # the benchmark ranks by every scorer, whichever is requested
         self._catalog_watch = self.catalog.watcher()
         self.identity = None
+        self._fallback = None  # config.fallback_detector's, made when first needed
         if self.pose_net is not None and config.identity:
             from workers.stages.identify import IdentityStage
 
@@ -163,21 +164,16 @@ class Pipeline:
         # cached views, and the proposals that look most like a catalog model are kept
         stage(JobStage.pose)
         t = time.perf_counter()
-        verified = []
-        for inst in instances:
-            pred = self.pose_net.predict(img.rgb, inst.bbox, self.config.prior_top_bins, self.config.prior_radius,
-                                         mirror=self.config.pose_net_mirror,
-                                         mask=inst.mask if self.identity is not None else None) if self.pose_net else None
-            inst = self._fuse_categories(inst, pred)
-            cats = categories if options.category else self._detected_categories(inst, categories)
-            confident = pred is not None and self.config.pose_prior and pred.mass >= self.config.prior_min_mass
-            prior = pred if confident else None
-            hyps = estimate_rotation(inst.mask, self.cache, cats, self.config, prior)
-            if hyps and hyps[0].iou >= self.config.min_silhouette_iou:
-                verified.append((inst, hyps, pred))  # even an unsure network's rotation is a start (measured)
-        # silhouette agreement alone favours boxy background regions; weigh in the objectness
-        verified.sort(key=lambda v: -v[1][0].iou * v[0].score)
+        verified = self._verify(img, instances, categories, options)
         timings["pose"] += _ms(t)
+        if not verified and hint is None and self.config.fallback_detector:
+            # the network saw nothing the catalog recognises: the classical proposals get a chance
+            t = time.perf_counter()
+            instances = self._fallback_detector().detect(img.rgb, max_objects=n)
+            timings["detect"] += _ms(t)
+            t = time.perf_counter()
+            verified = self._verify(img, instances, categories, options)
+            timings["pose"] += _ms(t)
 
         found: list[ObjectEstimate] = []
         if verified:
@@ -211,6 +207,33 @@ class Pipeline:
         return Estimate(result, found, img)
 
     # -- helpers -----------------------------------------------------------------------------
+    def _verify(self, img: DecodedImage, instances: list[Instance], categories: list[str], options: EstimateOptions):
+        """The detections whose silhouette the catalog recognises, each with its rotation
+        hypotheses and the network's ViewPrior, most convincing first."""
+        cfg = self.config
+        verified = []
+        for inst in instances:
+            pred = self.pose_net.predict(img.rgb, inst.bbox, cfg.prior_top_bins, cfg.prior_radius,
+                                         mirror=cfg.pose_net_mirror,
+                                         mask=inst.mask if self.identity is not None else None) if self.pose_net else None
+            inst = self._fuse_categories(inst, pred)
+            cats = categories if options.category else self._detected_categories(inst, categories)
+            confident = pred is not None and cfg.pose_prior and pred.mass >= cfg.prior_min_mass
+            prior = pred if confident else None
+            hyps = estimate_rotation(inst.mask, self.cache, cats, cfg, prior)
+            if hyps and hyps[0].iou >= cfg.min_silhouette_iou:
+                verified.append((inst, hyps, pred))  # even an unsure network's rotation is a start (measured)
+        # silhouette agreement alone favours boxy background regions; weigh in the objectness
+        verified.sort(key=lambda v: -v[1][0].iou * v[0].score)
+        return verified
+
+    def _fallback_detector(self):
+        if self._fallback is None:
+            from workers.stages.detect_classical import ClassicalDetector
+
+            self._fallback = ClassicalDetector()
+        return self._fallback
+
     def _known_intrinsics(self, options: EstimateOptions, img: DecodedImage):
         W, H = img.original_width, img.original_height
         if options.intrinsics is not None:

@@ -71,6 +71,27 @@ def test_round_trips_with_the_shipped_detector(small_pipeline, names):
     assert sum(o in ("model", "pose") for o in got) >= 2 and "pose" in got, outcomes
 
 
+class _SeesNothing:
+    """A detector that finds nothing (as SegNet does on an object that blends into the ground)."""
+    version = "sees-nothing"
+
+    def detect(self, rgb, max_objects=1, hint_bbox=None):
+        return []
+
+
+def test_classical_fallback_when_the_detector_finds_nothing(small_settings, names):
+    from dataclasses import replace
+
+    from workers.config import DEFAULT_CONFIG
+    from workers.pipeline import Pipeline
+
+    case = ("car-kit/sedan", 215, 12, -5, 4)
+    off = Pipeline(settings=small_settings, detector=_SeesNothing())
+    assert _round_trip(off, names, *case)[0] == "none"
+    on = Pipeline(settings=small_settings, detector=_SeesNothing(), config=replace(DEFAULT_CONFIG, fallback_detector=True))
+    assert _round_trip(on, names, *case)[0] in ("model", "pose")
+
+
 def test_no_object_photo_succeeds_with_no_objects(small_pipeline):
     buf = io.BytesIO()
     Image.new("RGB", (640, 480), (128, 128, 128)).save(buf, "PNG")
@@ -159,3 +180,22 @@ def test_stages_are_reported_in_order(small_pipeline, names):
     seen = []
     small_pipeline.estimate_detailed(scene.jpeg(), EstimateOptions(intrinsics=_k(scene)), on_stage=seen.append)
     assert seen == [JobStage.detect, JobStage.pose, JobStage.retrieve, JobStage.fit]
+
+
+def test_bench_multi_matches_answers_to_true_objects(small_pipeline, tmp_path):
+    from workers.bench.make_multi import make_multi_set
+    from workers.bench.multi_eval import evaluate_multi, multi_tables
+
+    set_dir = make_multi_set(small_pipeline.catalog, tmp_path / "multi", 4, 3, progress=False)
+    res = evaluate_multi(set_dir, small_pipeline)
+    n_true = sum(p["n_gt"] for p in res["photos"])
+    assert len(res["objects"]) == n_true >= 8 and len(res["photos"]) == 4
+    found = [o for o in res["objects"] if o["found"]]
+    # several objects per photo come back and line up with the true ones (the multi-object set is
+    # hard: SegNet finds 57 % of its objects, docs/BENCHMARKS.md)
+    assert sum(p["n_pred"] >= 2 for p in res["photos"]) >= 2 and len(found) >= n_true // 3, res["photos"]
+    assert all(0 <= o["rot_err"] <= 180 and o["t_rel"] >= 0 for o in found)
+    assert sum(o["category_ok"] for o in found) >= len(found) // 2
+    assert all(p["matched"] <= min(p["n_gt"], p["n_pred"]) for p in res["photos"])
+    table = multi_tables(res)
+    assert "| found (box IoU >= 0.5) |" in table and "photos with" in table
