@@ -239,11 +239,15 @@ def cmd_bench(args) -> int:
         res = evaluate_identity(Path(args.set), pipeline, limit=args.limit)
         print(identity_table(res, len(pipeline.identity.identifier.cad_ids)))
     elif args.action == "multi":
+        from dataclasses import replace
+
         from workers.bench.multi_eval import evaluate_multi, multi_tables
+        from workers.config import DEFAULT_CONFIG, parse_overrides
         from workers.pipeline import Pipeline
 
         ensure_ready()
-        res = evaluate_multi(Path(args.set), Pipeline(settings=_settings()), limit=args.limit, max_objects=args.max_objects)
+        pipeline = Pipeline(settings=_settings(), config=replace(DEFAULT_CONFIG, **parse_overrides(args.config)))
+        res = evaluate_multi(Path(args.set), pipeline, limit=args.limit, max_objects=args.max_objects)
         print(multi_tables(res) + f"\n\nwall time: {res['seconds']:.0f} s")
     elif args.action == "pose":
         from workers.bench.pose_eval import evaluate_pose, format_pose_table
@@ -456,6 +460,7 @@ def build_parser() -> argparse.ArgumentParser:
     bm.add_argument("--set", default="out/bench/multi")
     bm.add_argument("--limit", type=int)
     bm.add_argument("--max-objects", type=int, default=3)
+    bm.add_argument("--config", nargs="*", default=[], metavar="FIELD=JSON", help="PipelineConfig overrides (workers/config.py)")
     bp = bsub.add_parser("pose", help="rotation network alone (GT boxes): Acc30 / MedErr per category")
     bp.add_argument("--set", default="out/bench/default")
     bp.add_argument("--weights", nargs="*", help="PoseNet weights files, one table row each (default: shipped)")

@@ -123,7 +123,7 @@ class Pipeline:
         versions = {**MODEL_VERSIONS, "pose": pose, "detector": self.detector.version,
                     "render_cache": self.cache.params.key(), "pipeline": self.config.version()}
         if self.identity is not None:
-            versions["identity"] = self.identity.bank.dir.name
+            versions["identity"] = self.identity.version
         return versions
 
     def ensure_render_model(self, cad_id: str) -> None:

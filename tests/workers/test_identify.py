@@ -8,14 +8,18 @@ from workers.stages.identify import LOG_P_FLOOR, Identifier, IdentityParams, Ide
 
 
 def test_discriminant_by_hand():
-    # one feature; model a at 0 and 2, model b at 4 and 6: mean 3, std sqrt(5), so standardised
-    # class means -+2/sqrt(5), within-model variance 1/5, weights -+2 sqrt(5), biases -2 each
-    ident = Identifier.fit({"a": np.array([[0.0], [2.0]]), "b": np.array([[4.0], [6.0]])}, ridge=0.0)
+    # one feature; model a at 0 and 2, model b at 4 and 6: mean 3, std sqrt(5), standardised
+    # within-model variance 1/5 and between-model variance 4/5, so Fisher's direction (v' S v = 1)
+    # is sqrt(5) and z = x - 3: a's crops at -3 and -1, b's at 1 and 3
+    ident = Identifier.fit({"a": np.array([[0.0], [2.0]]), "b": np.array([[4.0], [6.0]])}, ridge=0.0, bandwidth=2.0)
+    assert sorted(abs(ident.points.ravel())) == pytest.approx([1, 1, 3, 3], abs=1e-5)
     lp = ident.log_probs(np.array([3.0]))  # half way: even odds
     assert lp["a"] == pytest.approx(math.log(0.5)) and lp["b"] == pytest.approx(math.log(0.5))
-    lp = ident.log_probs(np.array([4.0]))  # standardised 1/sqrt(5): scores a -4, b 0
-    assert lp["b"] == pytest.approx(-math.log1p(math.exp(-4.0)), abs=1e-6)
-    assert lp["a"] == pytest.approx(-4.0 - math.log1p(math.exp(-4.0)), abs=1e-6)
+    # x = 4, z = 1: densities mean(exp(-16/4), exp(-4/4)) for a, mean(exp(0), exp(-4/4)) for b
+    da, db = (math.exp(-4) + math.exp(-1)) / 2, (1 + math.exp(-1)) / 2
+    lp = ident.log_probs(np.array([4.0]))
+    assert lp["a"] == pytest.approx(math.log(da / (da + db)), abs=1e-6)
+    assert lp["b"] == pytest.approx(math.log(db / (da + db)), abs=1e-6)
 
 
 def test_discriminant_separates_clusters_and_needs_two_models():

@@ -14,9 +14,13 @@ gradient descent, so a model uploaded later joins as soon as its crops are embed
   occluders, colour jitter), embedded once (the mean of the crop's and its mirror image's
   embeddings, as a detection's is) and kept as float16 in the render cache directory
   (`IdentityBank`);
-* the catalog: Fisher's linear discriminant with a shared within-model covariance,
-  score_c(x) = x' S^-1 m_c - m_c' S^-1 m_c / 2 on standardised embeddings (S ridge-regularised),
-  and log p(c | x) = score_c - logsumexp(score) (`Identifier`).
+* the catalog: Fisher's discriminant subspace of the standardised embeddings (the C - 1
+  directions v with B v = l S v, B the between-model and S the ridge-regularised shared
+  within-model scatter, scaled so that v' S v = 1), and in it a kernel density per model over
+  its bank crops: score_c(z) = log mean_i exp(-|z - z_ci|^2 / 2h), log p(c | x) = score_c -
+  logsumexp(score) (`Identifier`). A model is seen from many sides, so its crops are not one
+  cloud; the density names 78.6 % of detected crops where the linear discriminant (one mean a
+  model) names 76.8 %.
 
 The fused scorer gets log p of each candidate as one more input (workers/stages/rerank.py).
 """
@@ -41,20 +45,29 @@ class IdentityParams:
     sprites: int = 64  # colour renders per model (48 / 96 / 147 crops a model measured: more is better)
     crops_per_sprite: int = 3  # ... each pasted this many times, jittered anew (cheap next to a render; 5 measured: no gain)
     ridge: float = 1e-3  # added to the within-model covariance (standardised units; 1e-1 / 1e-2 / 1e-3 measured)
+    bandwidth: float = 2.0  # the kernel's variance in the discriminant subspace (0.5 / 1 / 2 / 4 measured)
     seed: int = 1  # the renders' viewpoints and lights (the training sprite bank uses 0)
 
 
 class Identifier:
-    """Fisher's linear discriminant over the catalog's models (see the module docstring)."""
+    """Which model a crop's embedding shows (see the module docstring): a kernel density over
+    each model's bank crops in Fisher's discriminant subspace."""
 
-    def __init__(self, cad_ids: list[str], mean: np.ndarray, scale: np.ndarray, weights: np.ndarray,
-                 bias: np.ndarray):
+    def __init__(self, cad_ids: list[str], mean: np.ndarray, scale: np.ndarray, projection: np.ndarray,
+                 points: np.ndarray, labels: np.ndarray, bandwidth: float):
         self.cad_ids = list(cad_ids)
-        self.mean, self.scale, self.weights, self.bias = mean, scale, weights, bias
+        self.mean, self.scale, self.projection = mean, scale, projection
+        self.points, self.labels, self.bandwidth = points, labels, bandwidth
+        self._points = points.astype(np.float64)  # scored in float64: a copy per call cost 2 ms
+        self._sq = (self._points ** 2).sum(1)
+        self._counts = np.bincount(labels, minlength=len(self.cad_ids))
 
     @classmethod
-    def fit(cls, embeddings: dict[str, np.ndarray], ridge: float = IdentityParams.ridge) -> "Identifier":
+    def fit(cls, embeddings: dict[str, np.ndarray], ridge: float = IdentityParams.ridge,
+            bandwidth: float = IdentityParams.bandwidth) -> "Identifier":
         """embeddings: cad_id -> (n, D) embeddings of that model's crops (n >= 1, two models at least)."""
+        import scipy.linalg
+
         if len(embeddings) < 2:
             raise ValueError("identifying a model needs at least two models")
         ids = sorted(embeddings)
@@ -64,15 +77,25 @@ class Identifier:
         Xs = (X - mean) / scale
         M = np.stack([Xs[y == k].mean(0) for k in range(len(ids))])
         within = Xs - M[y]
-        S = within.T @ within / len(Xs) + ridge * np.eye(Xs.shape[1])
-        W = np.linalg.solve(S, M.T).T  # (C, D): S^-1 m_c per row
-        return cls(ids, mean, scale, W, -0.5 * (W * M).sum(1))
+        S = within.T @ within / len(Xs) + ridge * np.eye(Xs.shape[1])  # within-model scatter
+        Mc = M - M.mean(0)
+        B = Mc.T @ Mc / len(ids)  # between-model scatter
+        # Fisher's directions: B v = l S v, v' S v = 1 (unit within-model spread along each)
+        _, V = scipy.linalg.eigh(B, S)
+        P = V[:, ::-1][:, : min(len(ids) - 1, Xs.shape[1])]
+        return cls(ids, mean, scale, P, (Xs @ P).astype(np.float32), y, bandwidth)
 
     def log_probs(self, embedding: np.ndarray) -> dict[str, float]:
-        """embedding (D,) -> cad_id -> log p(model | crop), over the models it was fitted on."""
-        s = ((np.asarray(embedding, np.float64) - self.mean) / self.scale) @ self.weights.T + self.bias
-        m = s.max()
-        lp = s - (m + np.log(np.exp(s - m).sum()))
+        """embedding (D,) -> cad_id -> log p(model | crop), over the models it was fitted on:
+        log of the mean of exp(-|z - z_i|^2 / 2h) over the model's bank crops z_i, normalised."""
+        z = ((np.asarray(embedding, np.float64) - self.mean) / self.scale) @ self.projection
+        v = -(self._sq - 2 * self._points @ z + z @ z) / (2 * self.bandwidth)
+        m = v.max()
+        density = np.bincount(self.labels, weights=np.exp(v - m), minlength=len(self.cad_ids)) / self._counts
+        with np.errstate(divide="ignore"):
+            s = np.log(density) + m
+        top = s.max()
+        lp = s - (top + np.log(np.exp(s - top).sum()))
         return dict(zip(self.cad_ids, lp.tolist()))
 
 
@@ -80,7 +103,7 @@ class IdentityBank:
     """Per model its crops' embeddings, `<cache dir>/identity/<network>-<IDENTITY_VERSION>/<file key>.npy`."""
 
     def __init__(self, cache_dir: Path, network_version: str, params: IdentityParams = IdentityParams()):
-        recipe = {k: v for k, v in asdict(params).items() if k != "ridge"}  # what the stored embeddings depend on
+        recipe = {k: v for k, v in asdict(params).items() if k not in ("ridge", "bandwidth")}  # what the stored embeddings depend on
         crops = hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()[:8]
         self.dir = Path(cache_dir) / "identity" / f"{network_version}-{IDENTITY_VERSION}-{crops}"
 
@@ -132,6 +155,7 @@ class IdentityStage:
     def __init__(self, cache_dir: Path, pose_net, ensure_render_model, params: IdentityParams = IdentityParams()):
         self.pose_net, self.ensure_render_model, self.params = pose_net, ensure_render_model, params
         self.bank = IdentityBank(cache_dir, pose_net.version, params)
+        self.version = f"{self.bank.dir.name}-kde{params.bandwidth:g}-ridge{params.ridge:g}"  # bank + discriminant
         self.identifier: Identifier | None = None
         self._fitted_on: frozenset = frozenset()
 
@@ -151,7 +175,8 @@ class IdentityStage:
             crops = model_crops(cad_id, mv.category, mv.hull, self.params)
             self.bank.save(keys[cad_id], self.pose_net.embed(crops))
         embeddings = {c: e for c, k in keys.items() if (e := self.bank.load(k)) is not None}
-        self.identifier = Identifier.fit(embeddings, self.params.ridge) if len(embeddings) >= 2 else None
+        self.identifier = (Identifier.fit(embeddings, self.params.ridge, self.params.bandwidth)
+                           if len(embeddings) >= 2 else None)
         self._fitted_on = frozenset(keys.values())
         log.info("identity cue fitted on %d models (%d embedded now)", len(embeddings), len(missing))
 
