@@ -346,7 +346,10 @@ def cmd_train(args) -> int:
                           PoseNetConfig(backbone=args.backbone, variant=args.variant), sprite_params=sprites,
                           resume=not args.no_resume, backbone_weights=args.backbone_weights,
                           init_weights=args.init)
-    print(f"weights written to {path}")
+    from workers.training.plot import plot_losses
+
+    curves = plot_losses(Path(path).with_suffix(".log.jsonl"), Path(path).with_suffix(".loss.png"))
+    print(f"weights written to {path}, loss curves to {curves}")
     return 0
 
 

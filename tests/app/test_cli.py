@@ -1,6 +1,7 @@
-"""The CLI on the small test catalog: catalog commands, estimate with overlay, error envelopes."""
+"""The CLI on the small test catalog: catalog commands, estimate with overlay, error envelopes, training."""
 import json
 
+import numpy as np
 import pytest
 import trimesh
 
@@ -60,3 +61,19 @@ def test_estimate_bad_photo_prints_error_envelope(small_settings, tmp_path, use_
     photo.write_text("not a photo")
     assert cli.main(["estimate", str(photo), "--quiet"]) == 2
     assert json.loads(capsys.readouterr().out)["error"]["code"] == "unsupported_media_type"
+
+
+def test_train_detector_writes_weights_and_loss_curves(small_settings, tmp_path, use_data_dir, capsys):
+    """A two-step run through the CLI: weights that load, and the loss curves as a picture."""
+    import cv2
+
+    from workers.stages.detect_net import NetDetector
+
+    use_data_dir(small_settings.data_dir)
+    out = tmp_path / "segnet.safetensors"
+    assert cli.main(["train", "detector", "--steps", "2", "--batch", "2", "--sprites-per-model", "2",
+                     "--loader-workers", "0", "--threads", "1", "--width", "32", "--out", str(out)]) == 0
+    assert "loss curves to" in capsys.readouterr().out
+    png = cv2.imread(str(out.with_suffix(".loss.png")))
+    assert png is not None and png.shape[0] > 100 and png.std() > 5
+    NetDetector(out).detect(np.zeros((96, 128, 3), np.uint8))
