@@ -57,9 +57,9 @@ class Identifier:
                  points: np.ndarray, labels: np.ndarray, bandwidth: float):
         self.cad_ids = list(cad_ids)
         self.mean, self.scale, self.projection = mean, scale, projection
-        self.points, self.labels, self.bandwidth = points, labels, bandwidth
-        self._points = points.astype(np.float64)  # scored in float64: a copy per call cost 2 ms
-        self._sq = (self._points ** 2).sum(1)
+        # float64 once here: converting per call cost more than the distances
+        self.points, self.labels, self.bandwidth = np.asarray(points, np.float64), labels, bandwidth
+        self._sq = (self.points ** 2).sum(1)
         self._counts = np.bincount(labels, minlength=len(self.cad_ids))
 
     @classmethod
@@ -83,13 +83,13 @@ class Identifier:
         # Fisher's directions: B v = l S v, v' S v = 1 (unit within-model spread along each)
         _, V = scipy.linalg.eigh(B, S)
         P = V[:, ::-1][:, : min(len(ids) - 1, Xs.shape[1])]
-        return cls(ids, mean, scale, P, (Xs @ P).astype(np.float32), y, bandwidth)
+        return cls(ids, mean, scale, P, Xs @ P, y, bandwidth)
 
     def log_probs(self, embedding: np.ndarray) -> dict[str, float]:
         """embedding (D,) -> cad_id -> log p(model | crop), over the models it was fitted on:
         log of the mean of exp(-|z - z_i|^2 / 2h) over the model's bank crops z_i, normalised."""
         z = ((np.asarray(embedding, np.float64) - self.mean) / self.scale) @ self.projection
-        v = -(self._sq - 2 * self._points @ z + z @ z) / (2 * self.bandwidth)
+        v = -(self._sq - 2 * self.points @ z + z @ z) / (2 * self.bandwidth)
         m = v.max()
         density = np.bincount(self.labels, weights=np.exp(v - m), minlength=len(self.cad_ids)) / self._counts
         with np.errstate(divide="ignore"):
