@@ -207,6 +207,17 @@ def cmd_estimate(args) -> int:
 
 
 # -- bench ---------------------------------------------------------------------------------------
+def _bench_pipeline(config_pairs: list[str]):
+    """A Pipeline on the ready catalog with PipelineConfig overrides ("field=json" pairs)."""
+    from dataclasses import replace
+
+    from workers.config import DEFAULT_CONFIG, parse_overrides
+    from workers.pipeline import Pipeline
+
+    ensure_ready()
+    return Pipeline(settings=_settings(), config=replace(DEFAULT_CONFIG, **parse_overrides(config_pairs)))
+
+
 def cmd_bench(args) -> int:
     if args.action == "make":
         from workers.bench.make import make_test_set
@@ -227,27 +238,17 @@ def cmd_bench(args) -> int:
         s = _settings().model_copy(update={"detector": args.detector, "detector_weights": args.weights})
         evaluate_detector(Path(args.set), make_detector(s), limit=args.limit, hint=not args.no_hint)
     elif args.action == "identity":
-        from dataclasses import replace
-
         from workers.bench.identity_eval import evaluate_identity, identity_table
-        from workers.config import DEFAULT_CONFIG, parse_overrides
-        from workers.pipeline import Pipeline
 
-        pipeline = Pipeline(settings=_settings(), config=replace(DEFAULT_CONFIG, **parse_overrides(args.config)))
+        pipeline = _bench_pipeline(args.config)
         if pipeline.identity is None:
             raise SystemExit("bench identity measures the identity cue: it needs the rotation network and identity=true")
         res = evaluate_identity(Path(args.set), pipeline, limit=args.limit)
         print(identity_table(res, len(pipeline.identity.identifier.cad_ids)))
     elif args.action == "multi":
-        from dataclasses import replace
-
         from workers.bench.multi_eval import evaluate_multi, multi_tables
-        from workers.config import DEFAULT_CONFIG, parse_overrides
-        from workers.pipeline import Pipeline
 
-        ensure_ready()
-        pipeline = Pipeline(settings=_settings(), config=replace(DEFAULT_CONFIG, **parse_overrides(args.config)))
-        res = evaluate_multi(Path(args.set), pipeline, limit=args.limit, max_objects=args.max_objects)
+        res = evaluate_multi(Path(args.set), _bench_pipeline(args.config), limit=args.limit, max_objects=args.max_objects)
         print(multi_tables(res) + f"\n\nwall time: {res['seconds']:.0f} s")
     elif args.action == "pose":
         from workers.bench.pose_eval import evaluate_pose, format_pose_table

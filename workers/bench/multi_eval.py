@@ -14,10 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from app.schemas import EstimateOptions, Intrinsics
-from cad_store.symmetry import NO_SYMMETRY, add_s, symmetric_geodesic_deg
 from workers.bench.detect_eval import _match
 from workers.bench.make import load_test_set
-from workers.bench.run import _diameter, _pct, _points
+from workers.bench.run import _pct, pose_errors
 
 
 def evaluate_multi(set_dir: Path, pipeline, limit: int | None = None, max_objects: int = 3) -> dict:
@@ -40,14 +39,8 @@ def evaluate_multi(set_dir: Path, pipeline, limit: int | None = None, max_object
             rec = {"file": sample["file"], "category": gt["category"], "found": g in matched}
             if g in matched:
                 k = matched[g]
-                T_est, T_gt = est.objects[k].fit.T_cam_from_canon, np.asarray(gt["T_cam_from_canon"], float)
-                model = pipeline.cache.models.get(gt["cad_id"])
-                pts = _points(pipeline, gt["cad_id"])
                 rec.update(category_ok=answers[k].category == gt["category"], cad_ok=answers[k].cad_id == gt["cad_id"],
-                           rot_err=symmetric_geodesic_deg(T_est[:3, :3], T_gt[:3, :3],
-                                                          model.symmetry if model is not None else NO_SYMMETRY),
-                           t_rel=float(np.linalg.norm(T_est[:3, 3] - T_gt[:3, 3]) / np.linalg.norm(T_gt[:3, 3])),
-                           add_s=add_s(pts, T_est, T_gt) / _diameter(pts))
+                           **pose_errors(pipeline, gt, est.objects[k].fit.T_cam_from_canon))
             objects.append(rec)
     return {"objects": objects, "photos": photos, "seconds": time.perf_counter() - t0}
 

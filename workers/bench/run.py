@@ -37,6 +37,26 @@ def _diameter(pts: np.ndarray) -> float:
     return float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
 
 
+def pose_errors(pipeline, gt: dict, T_est: np.ndarray) -> dict:
+    """An estimated pose (canonical frame) against a true object of a test set: rotation error up
+    to the true model's symmetry and plain, ADD-S of its points over its diameter, translation
+    error in metres and over the distance."""
+    T_gt = np.asarray(gt["T_cam_from_canon"], float)
+    model = pipeline.cache.models.get(gt["cad_id"])
+    sym = model.symmetry if model is not None else NO_SYMMETRY
+    pts = _points(pipeline, gt["cad_id"])
+    dt = float(np.linalg.norm(T_est[:3, 3] - T_gt[:3, 3]))
+    return {
+        # the true model's symmetry decides which rotations are the same pose
+        "rot_err": symmetric_geodesic_deg(T_est[:3, :3], T_gt[:3, :3], sym),
+        "rot_err_plain": geodesic_deg(T_est[:3, :3], T_gt[:3, :3]),
+        # ADD-S of the true model's points moved by the estimated vs the true pose, / diameter
+        "add_s": add_s(pts, T_est, T_gt) / _diameter(pts),
+        "t_err": dt,
+        "t_rel": dt / float(np.linalg.norm(T_gt[:3, 3])),
+    }
+
+
 def _rank(ranked, cad_id: str) -> int | None:
     for k, c in enumerate(ranked):
         if c.cad_id == cad_id:
@@ -78,26 +98,16 @@ def evaluate(set_dir: Path, pipeline: Pipeline | None = None, limit: int | None 
         rec["gt"] = gt
         if gt is not None and est.objects:
             o = est.objects[0]
-            T_gt = np.asarray(gt["T_cam_from_canon"], float)
             T_est = o.fit.T_cam_from_canon
             gt_mask = cv2.imread(str(sample["mask_path"]), 0) > 0
-            gt_model = pipeline.cache.models.get(gt["cad_id"])
-            sym = gt_model.symmetry if gt_model is not None else NO_SYMMETRY
-            pts = _points(pipeline, gt["cad_id"])
             rec.update(
                 category_ok=o.best.category == gt["category"],
                 cad_ok=o.best.cad_id == gt["cad_id"],
                 rank={s.value: _rank(o.rankings.get(s, []), gt["cad_id"]) for s in Scorer},
-                # the true model's symmetry decides which rotations are the same pose
-                rot_err=symmetric_geodesic_deg(T_est[:3, :3], T_gt[:3, :3], sym),
-                rot_err_plain=geodesic_deg(T_est[:3, :3], T_gt[:3, :3]),
-                # ADD-S of the true model's points moved by the estimated vs the true pose, / diameter
-                add_s=add_s(pts, T_est, T_gt) / _diameter(pts),
                 confidence=est.result.objects[0].confidence,
-                t_err=float(np.linalg.norm(T_est[:3, 3] - T_gt[:3, 3])),
-                t_rel=float(np.linalg.norm(T_est[:3, 3] - T_gt[:3, 3]) / np.linalg.norm(T_gt[:3, 3])),
                 mask_iou=pipeline.rendered_iou(o.model.cad_id, T_est, o.fit.K, gt_mask,
                                                (gt_mask.shape[1], gt_mask.shape[0]), max_side=480),
+                **pose_errors(pipeline, gt, T_est),
             )
             if k < overlays:
                 write_overlay(pipeline, data, est, overlay_dir / f"{Path(sample['file']).stem}.png")

@@ -35,6 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
+from workers.stages.rerank import log_shares
+
 log = logging.getLogger("cadpose.identify")
 
 IDENTITY_VERSION = "identity-3"  # changes when the crops or the embedding change (2: mirror-averaged, 3: masked, + max-pooled)
@@ -92,11 +94,9 @@ class Identifier:
         v = -(self._sq - 2 * self.points @ z + z @ z) / (2 * self.bandwidth)
         m = v.max()
         density = np.bincount(self.labels, weights=np.exp(v - m), minlength=len(self.cad_ids)) / self._counts
-        with np.errstate(divide="ignore"):
+        with np.errstate(divide="ignore"):  # a model with no crop near: log 0, floored by the stage
             s = np.log(density) + m
-        top = s.max()
-        lp = s - (top + np.log(np.exp(s - top).sum()))
-        return dict(zip(self.cad_ids, lp.tolist()))
+        return dict(zip(self.cad_ids, log_shares(s).tolist()))
 
 
 class IdentityBank:
@@ -191,4 +191,4 @@ class IdentityStage:
         return {c: max(lp[c], LOG_P_FLOOR) for c in cad_ids}
 
 
-LOG_P_FLOOR = -10.0  # log p below this is "not this model" all the same (the discriminant is overconfident: -10 / -20 / none measured)
+LOG_P_FLOOR = -10.0  # log p below this is "not this model" all the same (-10 / -20 / none measured with the linear discriminant, kept for the density)
