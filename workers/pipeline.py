@@ -178,8 +178,8 @@ class Pipeline:
         found: list[ObjectEstimate] = []
         if verified:
             stage(JobStage.retrieve)
-        for inst, hyps, pred in verified[: options.max_objects]:
-            est = self._complete_object(img, inst, hyps, pred, options, K_known, timings, stage)
+        for inst, hyps, pred, also in verified[: options.max_objects]:
+            est = self._complete_object(img, inst, hyps, pred, also, options, K_known, timings, stage)
             if est is not None:
                 found.append(est)
                 if K_known is None:  # later objects share the first object's focal length
@@ -218,11 +218,14 @@ class Pipeline:
                                          mask=inst.mask if self.identity is not None else None) if self.pose_net else None
             inst = self._fuse_categories(inst, pred)
             cats = categories if options.category else self._detected_categories(inst, categories)
+            also = [] if options.category else [c for c in self._identity_categories(pred) if c in categories and c not in cats]
             confident = pred is not None and cfg.pose_prior and pred.mass >= cfg.prior_min_mass
             prior = pred if confident else None
             hyps = estimate_rotation(inst.mask, self.cache, cats, cfg, prior)
+            for c in also:  # searched alone: a silhouette index per category set in use, not one per union
+                hyps = sorted(hyps + estimate_rotation(inst.mask, self.cache, [c], cfg, prior), key=lambda h: -h.iou)
             if hyps and hyps[0].iou >= cfg.min_silhouette_iou:
-                verified.append((inst, hyps, pred))  # even an unsure network's rotation is a start (measured)
+                verified.append((inst, hyps, pred, also))  # even an unsure network's rotation is a start (measured)
         # silhouette agreement alone favours boxy background regions; weigh in the objectness
         verified.sort(key=lambda v: -v[1][0].iou * v[0].score)
         return verified
@@ -279,6 +282,15 @@ class Pipeline:
         probs = {c: p / total for c, p in probs.items()}
         return replace(inst, category=max(probs, key=probs.get), category_probs=probs)
 
+    def _identity_categories(self, pred) -> list[str]:
+        """The categories the identity cue finds likely (its models' probabilities summed, at least
+        config.identity_category_min): the detector and the network's category head name the
+        wrong category for some objects the identity cue names right."""
+        if self.identity is None or pred is None or self.config.identity_category_min > 1:
+            return []
+        per_cat = self.identity.category_probs(pred.embedding, {c: m.category for c, m in self.cache.models.items()})
+        return [c for c, p in sorted(per_cat.items(), key=lambda kv: -kv[1]) if p >= self.config.identity_category_min]
+
     def _detected_categories(self, inst: Instance, available: list[str]) -> list[str]:
         """The categories worth searching for this instance: the detector's likely ones (prob >=
         detector_category_min, best first, at most max_categories) plus every category the
@@ -292,16 +304,19 @@ class Pipeline:
         likely = [c for c in known if probs[c] >= cfg.detector_category_min][: cfg.max_categories] or known[:1]
         return likely + [c for c in available if c not in vocab]
 
-    def _complete_object(self, img, inst: Instance, hyps, pred, options, K_known, timings, stage) -> ObjectEstimate | None:
+    def _complete_object(self, img, inst: Instance, hyps, pred, also, options, K_known, timings,
+                         stage) -> ObjectEstimate | None:
         """Retrieve and fit one verified object (hyps: its rotation hypotheses, best first; pred:
-        the rotation network's ViewPrior or None); stage: the job-stage callback (told `fit` when
-        the chosen candidate is refined)."""
+        the rotation network's ViewPrior or None; also: the identity cue's categories, retrieved
+        whatever their silhouettes); stage: the job-stage callback (told `fit` when the chosen
+        candidate is refined)."""
         cfg = self.config
         best_per_cat: dict[str, float] = {}
         for h in hyps:
             best_per_cat.setdefault(h.category, h.iou)
         chosen_cats = [c for c, v in best_per_cat.items() if v >= hyps[0].iou - cfg.category_margin][
             : cfg.max_categories]
+        chosen_cats += [c for c in also if c in best_per_cat and c not in chosen_cats]
 
         t = time.perf_counter()
         query = make_query(img.rgb, inst.mask, inst.bbox, self.cache.params.crop_size, self.cache.params.feature_kind)

@@ -127,3 +127,19 @@ def test_bench_identity_on_a_rendered_set(small_pipeline, tmp_path):
     assert np.mean([r["category"] for r in res["gt"]]) >= 0.85
     table = identity_table(res, len(small_pipeline.identity.identifier.cad_ids))
     assert "| ground-truth box and mask |" in table and "| chair |" in table
+
+
+def test_category_probs_sum_each_categorys_models(small_pipeline):
+    """The identity cue's category belief: its models' probabilities summed per category."""
+    stage = small_pipeline.identity
+    models = small_pipeline.cache.models
+    category_of = {c: m.category for c, m in models.items()}
+    cad_id = sorted(models)[0]
+    e = np.load(stage.bank.path(models[cad_id].path.stem)).astype(np.float32).mean(0)
+    per_cat = stage.category_probs(e, category_of)
+    lp = stage.identifier.log_probs(e)
+    assert set(per_cat) == set(category_of.values()) and sum(per_cat.values()) == pytest.approx(1.0)
+    for cat, p in per_cat.items():
+        assert p == pytest.approx(sum(math.exp(v) for c, v in lp.items() if category_of[c] == cat))
+    assert max(per_cat, key=per_cat.get) == category_of[cad_id]
+    assert stage.category_probs(None, category_of) == {}

@@ -199,3 +199,35 @@ def test_bench_multi_matches_answers_to_true_objects(small_pipeline, tmp_path):
     assert all(p["matched"] <= min(p["n_gt"], p["n_pred"]) for p in res["photos"])
     table = multi_tables(res)
     assert "| found (box IoU >= 0.5) |" in table and "photos with" in table
+
+
+class _WrongCategory:
+    """The shipped detector, but sure of a wrong category (as SegNet is for some objects)."""
+
+    def __init__(self, detector, category: str):
+        self.detector, self.category = detector, category
+        self.version, self.categories = detector.version, detector.categories
+
+    def detect(self, rgb, max_objects=1, hint_bbox=None):
+        from dataclasses import replace
+
+        return [replace(i, category=self.category, category_probs={self.category: 1.0})
+                for i in self.detector.detect(rgb, max_objects, hint_bbox)]
+
+
+def test_identity_category_searched_when_the_detector_names_another(small_pipeline, small_settings, names):
+    """config.identity_category_min: the identity cue's likely category is searched beside the
+    detector's, so a detection the detector misnames can still get its model."""
+    from dataclasses import replace
+
+    from workers.config import DEFAULT_CONFIG
+    from workers.pipeline import Pipeline
+
+    name = "car-kit/sedan"
+    wrong = next(c for c in small_pipeline.catalog.categories() if c != small_pipeline.catalog.get(names[name]).category)
+    detector = _WrongCategory(small_pipeline.detector, wrong)
+    base = replace(DEFAULT_CONFIG, category_fusion="detector")
+    off = Pipeline(settings=small_settings, detector=detector, config=base)
+    assert _round_trip(off, names, name, 215, 12, -5, 4)[0] == "none"
+    on = Pipeline(settings=small_settings, detector=detector, config=replace(base, identity_category_min=0.5))
+    assert _round_trip(on, names, name, 215, 12, -5, 4)[0] in ("model", "pose")

@@ -190,5 +190,15 @@ class IdentityStage:
             return {}
         return {c: max(lp[c], LOG_P_FLOOR) for c in cad_ids}
 
+    def category_probs(self, embedding: np.ndarray | None, category_of: dict[str, str]) -> dict[str, float]:
+        """category -> the summed probability of its models (all models the cue knows), or {}."""
+        if self.identifier is None or embedding is None:
+            return {}
+        out: dict[str, float] = {}
+        for c, v in self.identifier.log_probs(embedding).items():
+            if c in category_of:
+                out[category_of[c]] = out.get(category_of[c], 0.0) + float(np.exp(v))
+        return out
+
 
 LOG_P_FLOOR = -10.0  # log p below this is "not this model" all the same (-10 / -20 / none measured with the linear discriminant, kept for the density)
