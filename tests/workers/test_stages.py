@@ -134,3 +134,22 @@ def test_category_fusion_multiplies_the_two_beliefs(small_pipeline):
         assert small_pipeline._fuse_categories(inst, pred) is inst
     finally:
         small_pipeline.config = replace(small_pipeline.config, category_fusion="product")
+
+
+def test_silhouette_indices_are_reused_and_bounded(env, monkeypatch):
+    """One index per category set, reused while it stays among the MAX_INDICES most recently
+    used; older ones are dropped, so a long-running worker's memory stays bounded."""
+    from workers.stages import pose
+
+    _, cache, _ = env
+    cats = sorted({m.category for m in cache.models.values()})
+    assert len(cats) >= 2
+    monkeypatch.setattr(pose, "MAX_INDICES", 2)
+    monkeypatch.setattr(pose, "_INDEX", type(pose._INDEX)())
+    first = pose.silhouette_index(cache, [cats[0]])
+    assert pose.silhouette_index(cache, [cats[0]]) is first  # reused
+    pose.silhouette_index(cache, [cats[1]])
+    pose.silhouette_index(cache, cats[:2])
+    assert len(pose._INDEX) == 2  # the oldest (cats[0] alone) dropped ...
+    again = pose.silhouette_index(cache, [cats[0]])
+    assert again is not first and again.models == first.models  # ... and rebuilt the same

@@ -8,6 +8,7 @@ retrieve stage disambiguates them with local features.
 """
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,17 +58,26 @@ class SilhouetteIndex:
         return flat // bins.N_VIEWS, flat % bins.N_VIEWS
 
 
-_INDEX: dict[tuple, tuple[tuple, SilhouetteIndex]] = {}
+# Each category set searched gets its index (float32 silhouettes: 26 MB for 10 models, 53 MB for a
+# pair of categories, built in ~40 ms). Single categories are most of the calls; pairs are rare
+# but many (21 distinct sets in 150 yardstick photos), so a long-running worker keeps only the
+# most recently used: ~0.5-0.85 GB at most for the default catalog instead of ~2.6 GB.
+MAX_INDICES = 16
+_INDEX: OrderedDict[tuple, tuple[tuple, SilhouetteIndex]] = OrderedDict()
 
 
 def silhouette_index(cache: RenderCache, categories: list[str]) -> SilhouetteIndex:
     """Built once per (cache, category set) and reused by every job; rebuilt (replacing the old
-    one, so memory stays bounded) when that category set's models change."""
+    one) when that category set's models change; the least recently used of more than
+    MAX_INDICES are dropped, so memory stays bounded."""
     cats = tuple(sorted(categories))
     models = tuple(m.cad_id for c in cats for m in cache.category_models(c))
     key = (id(cache), cats)
     if key not in _INDEX or _INDEX[key][0] != models:
         _INDEX[key] = (models, SilhouetteIndex(cache, list(cats)))
+    _INDEX.move_to_end(key)
+    while len(_INDEX) > MAX_INDICES:
+        _INDEX.popitem(last=False)
     return _INDEX[key][1]
 
 
