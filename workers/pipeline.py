@@ -222,8 +222,9 @@ class Pipeline:
             confident = pred is not None and cfg.pose_prior and pred.mass >= cfg.prior_min_mass
             prior = pred if confident else None
             hyps = estimate_rotation(inst.mask, self.cache, cats, cfg, prior)
-            for c in also:  # searched alone: a silhouette index per category set in use, not one per union
-                hyps = sorted(hyps + estimate_rotation(inst.mask, self.cache, [c], cfg, prior), key=lambda h: -h.iou)
+            if also:  # each searched alone: no new category set (silhouette index) for every union
+                hyps = sorted(hyps + [h for c in also for h in estimate_rotation(inst.mask, self.cache, [c], cfg, prior)],
+                              key=lambda h: -h.iou)
             if hyps and hyps[0].iou >= cfg.min_silhouette_iou:
                 verified.append((inst, hyps, pred, also))  # even an unsure network's rotation is a start (measured)
         # silhouette agreement alone favours boxy background regions; weigh in the objectness

@@ -16,14 +16,13 @@ import numpy as np
 
 from workers.bench.make import load_test_set
 from workers.stages.decode import decode_image
+from workers.stages.identify import summed_by_category
 
 
 def _scores(lp: dict[str, float], truth: str, category_of: dict[str, str]) -> dict:
     ranked = sorted(lp, key=lambda c: -lp[c])
     cat = category_of[truth]
-    per_cat: dict[str, float] = defaultdict(float)
-    for c, v in lp.items():
-        per_cat[category_of[c]] += float(np.exp(v))
+    per_cat = summed_by_category(lp, category_of)
     return {"top1": ranked[0] == truth, "top5": truth in ranked[:5],
             "in_category": max((c for c in lp if category_of[c] == cat), key=lp.get) == truth,
             "category": max(per_cat, key=per_cat.get) == cat}

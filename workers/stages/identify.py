@@ -29,6 +29,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import math
 import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -194,11 +195,16 @@ class IdentityStage:
         """category -> the summed probability of its models (all models the cue knows), or {}."""
         if self.identifier is None or embedding is None:
             return {}
-        out: dict[str, float] = {}
-        for c, v in self.identifier.log_probs(embedding).items():
-            if c in category_of:
-                out[category_of[c]] = out.get(category_of[c], 0.0) + float(np.exp(v))
-        return out
+        return summed_by_category(self.identifier.log_probs(embedding), category_of)
+
+
+def summed_by_category(log_probs: dict[str, float], category_of: dict[str, str]) -> dict[str, float]:
+    """cad_id -> log p  ->  category -> the summed p of its models (models category_of lacks are left out)."""
+    out: dict[str, float] = {}
+    for c, v in log_probs.items():
+        if c in category_of:
+            out[category_of[c]] = out.get(category_of[c], 0.0) + math.exp(v)
+    return out
 
 
 LOG_P_FLOOR = -10.0  # log p below this is "not this model" all the same (-10 / -20 / none measured with the linear discriminant, kept for the density)
