@@ -337,6 +337,19 @@ def cmd_train(args) -> int:
         path = train_detector(_catalog(), out, s.data_dir / "train" / "sprites", params, sprite_params=sprites,
                               scene=scene, net=SegNetConfig(backbone=args.backbone, width=args.width), resume=not args.no_resume,
                               backbone_weights=args.backbone_weights, init_weights=args.init)
+    elif args.what == "mask-refiner":
+        from workers.nets.masknet import MaskNetConfig
+        from workers.training.train_mask_refiner import train_mask_refiner
+
+        ensure_ready()
+        out = Path(args.out) if args.out else s.data_dir / "train" / "masknet.safetensors"
+        from workers.config import parse_overrides
+        from workers.training.train_mask_refiner import RefinerData
+
+        data = RefinerData(**parse_overrides(args.data, RefinerData))
+        path = train_mask_refiner(_catalog(), out, s.data_dir / "train" / "sprites", params, sprite_params=sprites,
+                                  data=data, net=MaskNetConfig(width=args.width, size=args.size),
+                                  resume=not args.no_resume, init_weights=args.init)
     else:
         from workers.nets.posenet import PoseNetConfig
         from workers.training.train_pose import train_pose
@@ -417,16 +430,24 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--backbone", default="mobilenet_v3_small",
                     choices=["mobilenet_v3_small", "mobilenet_v3_large", "resnet18", "resnet50"])
     tp.add_argument("--variant", default="proposed", choices=["baseline", "vuf", "vuf_gce", "vuf_full", "proposed"])
-    for sp, what in ((td, "SegNet weights file (same backbone)"), (tp, "PoseNet weights file (same backbone/variant)")):
+    tm = tsub.add_parser("mask-refiner", help="MaskNet, which re-segments each detection from its crop "
+                                              "(progress bar, checkpoints, resume)")
+    tm.add_argument("--width", type=int, default=16, help="channels of the full-resolution stage (MaskNetConfig.width)")
+    tm.add_argument("--size", type=int, default=128, help="crop side in px, a multiple of 16")
+    tm.add_argument("--data", nargs="*", default=[], metavar="FIELD=JSON",
+                    help="training-data overrides (workers/training/train_mask_refiner.py RefinerData), e.g. close_p=0.3")
+    for sp, what in ((td, "SegNet weights file (same backbone)"), (tp, "PoseNet weights file (same backbone/variant)"),
+                     (tm, "MaskNet weights file (same width/size)")):
         sp.add_argument("--init", help=f"continue from this {what} under a new schedule; use a new --seed so it "
                                        "sees new samples")
-    for sp, steps, batch in ((td, 4500, 16), (tp, 4000, 32)):
+    for sp, steps, batch in ((td, 4500, 16), (tp, 4000, 32), (tm, 6000, 32)):
         sp.add_argument("--out", help="weights file (default: under <data dir>/train/)")
         sp.add_argument("--steps", type=int, default=steps)
         sp.add_argument("--batch", type=int, default=batch)
         sp.add_argument("--lr", type=float, default=2e-3)
         sp.add_argument("--seed", type=int, default=0)
-        sp.add_argument("--backbone-weights", help="torchvision-format backbone state dict to start from (file path)")
+        if sp is not tm:  # MaskNet has no torchvision backbone
+            sp.add_argument("--backbone-weights", help="torchvision-format backbone state dict to start from (file path)")
         sp.add_argument("--sprites-per-model", type=int, default=96)
         sp.add_argument("--loader-workers", type=int, default=1, help="sample-generating processes (0: in-process)")
         sp.add_argument("--threads", type=int, default=2, help="torch threads of the training process")

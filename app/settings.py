@@ -40,7 +40,13 @@ class Settings(BaseSettings):
     detector_weights: Path | None = Field(
         default=None, description="weights file of the detector (default for net: the shipped SegNet checkpoint)")
     detector_refine: bool = Field(
-        default=True, description="net: GrabCut, started from each SegNet mask, re-segments it (tighter masks, ~+30 ms per object)")
+        default=True, description="net: each SegNet mask is re-segmented by CADPOSE_MASK_REFINER (tighter masks)")
+    mask_refiner: str = Field(
+        default="grabcut", description="net, with CADPOSE_DETECTOR_REFINE: grabcut (seeded by SegNet's mask, ~+30 ms "
+                                       "per object) | net (MaskNet on the object's crop) | net+grabcut (GrabCut seeded "
+                                       "by MaskNet's mask)")
+    mask_refiner_weights: Path | None = Field(
+        default=None, description="MaskNet weights file (default: the shipped MaskNet checkpoint)")
     pose_weights: Path | None = Field(
         default=None, description="rotation network weights (default: the shipped PoseNet checkpoint, if present)")
     # Service and queue.

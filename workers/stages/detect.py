@@ -82,8 +82,16 @@ def make_detector(settings) -> Detector:
     if kind == "net":
         from workers.stages.detect_net import NetDetector, default_weights
 
+        method = settings.mask_refiner
+        if method not in ("grabcut", "net", "net+grabcut"):
+            raise ValueError(f"unknown CADPOSE_MASK_REFINER {method!r}: grabcut, net or net+grabcut")
+        refiner = None
+        if settings.detector_refine and method.startswith("net"):
+            from workers.stages.mask_refine_net import NetMaskRefiner
+
+            refiner = NetMaskRefiner(settings.mask_refiner_weights, device=settings.device)
         return NetDetector(settings.detector_weights or default_weights(), device=settings.device,
-                           refine_grabcut=settings.detector_refine)
+                           refine_grabcut=settings.detector_refine and method.endswith("grabcut"), refiner=refiner)
     if kind == "maskrcnn":
         from workers.stages.detect_maskrcnn import MaskRCNNConfig, MaskRCNNDetector
 

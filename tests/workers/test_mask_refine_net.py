@@ -1,0 +1,143 @@
+"""MaskNet, the mask refiner: crop geometry, simulated coarse masks, the network, its training
+data and loading path, and the shipped weights on real renders."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from workers.nets.masknet import MaskNet, MaskNetConfig, masknet_loss
+from workers.stages.mask_refine_net import crop_input, crop_window, cut_crop, paste_crop
+from workers.training.coarse_masks import simulate_coarse
+
+
+def _iou(a, b):
+    return (a & b).sum() / max(1, (a | b).sum())
+
+
+def _disc(hw=(120, 160), centre=(60, 50), r=30):
+    yy, xx = np.mgrid[:hw[0], :hw[1]]
+    return (xx - centre[0]) ** 2 + (yy - centre[1]) ** 2 <= r ** 2
+
+
+def test_crop_window_is_the_box_long_side_plus_context_centred_on_the_box():
+    # box 20..60 x 10..30 (pixel edges): long side 40, x 1.5 = 60; centre (40, 20) -> left 10, top -10
+    assert crop_window((20.0, 10.0, 60.0, 30.0), 0.5) == (10, -10, 60)
+    # tiny boxes get a 16 px window at least
+    assert crop_window((5.0, 5.0, 7.0, 7.0), 0.4)[2] == 16
+
+
+def test_cut_then_paste_gives_the_mask_back_also_past_the_border():
+    for centre in ((60, 50), (10, 8), (150, 110)):  # inside, past the top-left, past the bottom-right
+        m = _disc(centre=centre, r=25)
+        from cad_store.views import mask_bbox
+
+        window = crop_window(mask_bbox(m), 0.4)
+        c = cut_crop(m, window, 64)
+        assert c.shape == (64, 64) and c.dtype == np.float32 and 0 <= c.min() and c.max() <= 1
+        back = paste_crop(c, window, m.shape) >= 0.5
+        assert _iou(back, m) > 0.95, centre
+    rgb = np.full((120, 160, 3), 200, np.uint8)
+    x = crop_input(rgb, _disc(centre=(10, 8)), crop_window((-0.5, -0.5, 30.5, 30.5), 0.4), 32)
+    assert x.shape == (4, 32, 32)
+    assert x[:3, 0, 0].max() == 0 and x[:3, -1, -1].min() == 200  # past the border: black
+
+
+def test_simulated_coarse_masks_err_like_segnets_and_are_reproducible():
+    m = _disc(hw=(288, 384), centre=(190, 140), r=70)
+    ious = [_iou(simulate_coarse(m, np.random.default_rng(s)), m) for s in range(60)]
+    again = simulate_coarse(m, np.random.default_rng(3))
+    assert np.array_equal(again, simulate_coarse(m, np.random.default_rng(3)))
+    # SegNet alone measured 0.83 median mask IoU on the yardstick: errors of that order, never empty
+    assert 0.7 < np.median(ious) < 0.97 and min(ious) > 0.3, (np.median(ious), min(ious))
+    assert len({round(i, 3) for i in ious}) > 30  # varied
+    assert not simulate_coarse(np.zeros((20, 20), bool), np.random.default_rng(0)).any()
+
+
+def test_masknet_shapes_and_loss():
+    net = MaskNet(MaskNetConfig(size=64, width=8)).eval()
+    x = torch.rand(2, 4, 64, 64) * 255
+    assert net(x).shape == (2, 1, 64, 64)
+    with pytest.raises(ValueError):
+        MaskNet(MaskNetConfig(size=60))
+    t = torch.zeros(1, 1, 8, 8)
+    t[..., 2:6, 2:6] = 1
+    right = masknet_loss(torch.where(t > 0, 20.0, -20.0), t)
+    wrong = masknet_loss(torch.where(t > 0, -20.0, 20.0), t)
+    assert right["total"] < 1e-3 and right["dice"] < 1e-3
+    # all wrong: no overlap, |P| = the 48 background px, |T| = 16: Dice 1 - 1 / (48 + 16 + 1) with
+    # the +1 smoothing; BCE ~ 20 per pixel
+    assert wrong["dice"].item() == pytest.approx(1 - 1 / 65, abs=1e-5) and wrong["bce"] > 19
+
+
+def test_training_samples_then_weights_load_through_the_refiner(small_settings, tmp_path):
+    from cad_store.catalog import Catalog
+    from workers.stages.mask_refine_net import NetMaskRefiner
+    from workers.training.loop import TrainParams
+    from workers.training.sprites import SpriteParams
+    from workers.training.train_mask_refiner import MaskCropDataset, RefinerData, train_mask_refiner
+
+    net = MaskNetConfig(size=64, width=8)
+    out = train_mask_refiner(Catalog.from_settings(small_settings), tmp_path / "m.safetensors",
+                             small_settings.data_dir / "sprites", TrainParams(steps=2, batch=2, workers=0, warmup=1),
+                             sprite_params=SpriteParams(per_model=4, size=96), net=net, progress=False)
+    from workers.training.sprites import build_sprite_bank
+
+    sprites = build_sprite_bank(Catalog.from_settings(small_settings), small_settings.data_dir / "sprites",
+                                SpriteParams(per_model=4, size=96), progress=False)
+    ds = MaskCropDataset(sprites, sorted({s.category for s in sprites}), (RefinerData(), net), 0, 4)
+    x, y = ds[0]
+    assert x.shape == (4, 64, 64) and y.shape == (1, 64, 64)
+    assert torch.equal(ds[0][0], x)  # sample i is reproducible
+    assert 0 < float(y.mean()) < 1  # the object and some background
+    coarse = x[3] > 0.5
+    assert 0.3 < _iou(coarse.numpy(), (y[0] > 0.5).numpy()) < 1.0  # the input errs; the target is exact
+
+    refiner = NetMaskRefiner(out)
+    assert refiner.config == net and refiner.version.startswith("masknet-1")
+    rgb = np.random.default_rng(0).integers(0, 255, (120, 160, 3)).astype(np.uint8)
+    m = refiner.refine(rgb, _disc())
+    assert m.shape == (120, 160) and m.dtype == bool
+    assert refiner.refine(rgb, np.zeros((120, 160), bool)).sum() == 0  # nothing to refine: as given
+
+
+def test_wrong_weights_file_is_refused(tmp_path):
+    from workers.nets.weights import save_checkpoint
+    from workers.stages.mask_refine_net import NetMaskRefiner
+
+    path = save_checkpoint(tmp_path / "segnet.safetensors", {"w": torch.zeros(1)}, {"kind": "segnet", "config": {}})
+    with pytest.raises(ValueError):
+        NetMaskRefiner(path)
+    with pytest.raises(FileNotFoundError):
+        NetMaskRefiner(tmp_path / "missing.safetensors")
+
+
+def test_detector_factory_chains_the_refiners_the_settings_name(small_settings, tmp_path):
+    from app.settings import Settings
+    from cad_store.catalog import Catalog
+    from tests.scenes import render_scene
+    from workers.nets.weights import save_checkpoint
+    from workers.stages.detect import make_detector
+
+    torch.manual_seed(0)
+    path = save_checkpoint(tmp_path / "m.safetensors", MaskNet(MaskNetConfig(size=64, width=8)).state_dict(),
+                           {"kind": "masknet", "config": MaskNetConfig(size=64, width=8).to_dict()})
+    base = {"detector": "net", "data_dir": small_settings.data_dir, "mask_refiner_weights": path}
+    net = make_detector(Settings(**base, mask_refiner="net"))
+    both = make_detector(Settings(**base, mask_refiner="net+grabcut"))
+    plain = make_detector(Settings(**base))  # the default: GrabCut alone
+    off = make_detector(Settings(**base, mask_refiner="net", detector_refine=False))
+    assert "masknet" in net.version and "grabcut" not in net.version
+    assert "masknet" in both.version and "grabcut" in both.version
+    assert "masknet" not in plain.version and "grabcut" in plain.version
+    assert off.refiner is None and not off.refine_grabcut
+    with pytest.raises(ValueError):
+        make_detector(Settings(**base, mask_refiner="magic"))
+    catalog = Catalog.from_settings(small_settings)
+    cad = {m.name: m.cad_id for m in catalog.list()}["car-kit/sedan"]
+    scene = render_scene(catalog, cad, 130, 10, -6, seed=1)
+    (raw,) = off.detect(scene.rgb)
+    (refined,) = net.detect(scene.rgb)
+    # the (untrained) network changes the mask, SegNet's category and score stay
+    assert refined.category == raw.category and refined.score == raw.score
+    assert refined.mask.shape == raw.mask.shape and not np.array_equal(refined.mask, raw.mask)

@@ -1,0 +1,82 @@
+"""`cadpose train mask-refiner`: MaskNet on crops of synthetic scenes with SegNet-like coarse masks.
+
+One sample: a detector training scene (catalog sprites over the panoramas, neighbours,
+clutter, occluders, photometric jitter; workers/training/scenes.py) at 384 x 288, the size
+SegNet reads photos at; one of its objects; a coarse mask made from the object's exact mask with
+SegNet-like errors (workers/training/coarse_masks.py); the crop around the *coarse* mask's box,
+as at run time (workers/stages/mask_refine_net.py), its context drawn around the network's; the
+target is the exact mask in that crop (other objects in front of it are not part of it).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cad_store.views import mask_bbox
+from workers.nets.masknet import MaskNet, MaskNetConfig, masknet_loss
+from workers.stages.mask_refine_net import crop_input, crop_window, cut_crop
+from workers.training.coarse_masks import simulate_coarse
+from workers.training.loop import SeededSpriteDataset, TrainParams, train, warm_start
+from workers.training.scenes import SceneParams, make_scene
+from workers.training.sprites import SpriteParams, build_sprite_bank
+
+
+def _scene_default() -> SceneParams:
+    # SegNet's input size; every scene holds an object; neighbours often (where masks go wrong)
+    return SceneParams(width=384, height=288, n_objects_p=(0.0, 0.5, 0.3, 0.2), near_p=0.3)
+
+
+@dataclass(frozen=True)
+class RefinerData:
+    scene: SceneParams = field(default_factory=_scene_default)
+    context_jitter: float = 0.25  # the crop's context is the network's x U(1 - j, 1 + j)
+    # simulate_coarse: P(gaps filled), P(thin parts lost). Without them (0, 0: measured to step
+    # 1000) the network learnt to keep the coarse mask give or take its outline
+    close_p: float = 0.35
+    open_p: float = 0.35
+
+
+class MaskCropDataset(SeededSpriteDataset):
+    """Sample i -> ((4, S, S) float input, (1, S, S) float target); params: (RefinerData, MaskNetConfig)."""
+
+    def sample(self, rng, bank):
+        data, net = self.params
+        records = []
+        while not records:
+            image, inst, _, records = make_scene(self.sprites, self.categories, bank, rng, data.scene)
+        exact = inst == int(rng.integers(len(records))) + 1
+        coarse = simulate_coarse(exact, rng, close_p=data.close_p, open_p=data.open_p)
+        j = data.context_jitter
+        window = crop_window(mask_bbox(coarse), net.context * float(rng.uniform(1 - j, 1 + j)))
+        x = crop_input(image, coarse, window, net.size)
+        y = cut_crop(exact, window, net.size)[None]
+        if rng.random() < 0.5:
+            x, y = x[..., ::-1], y[..., ::-1]
+        return torch.from_numpy(np.ascontiguousarray(x)), torch.from_numpy(np.ascontiguousarray(y))
+
+
+def _loss(model, batch):
+    x, y = batch
+    return masknet_loss(model(x), y)
+
+
+def train_mask_refiner(catalog, out: Path, sprite_dir: Path, params: TrainParams = TrainParams(),
+                       data: RefinerData = RefinerData(), sprite_params: SpriteParams = SpriteParams(),
+                       net: MaskNetConfig = MaskNetConfig(), resume: bool = True, init_weights: str | None = None,
+                       progress: bool = True) -> Path:
+    torch.set_num_threads(params.threads)
+    torch.manual_seed(params.seed)
+    sprites = build_sprite_bank(catalog, sprite_dir, sprite_params, progress=progress)
+    categories = sorted({s.category for s in sprites})
+    model = MaskNet(net)
+    init = warm_start(model, init_weights, "masknet", net) if init_weights else None
+    ds = MaskCropDataset(sprites, categories, (data, net), params.seed, params.steps * params.batch)
+    meta = {"kind": "masknet", "config": net.to_dict(), "data": asdict(data), "sprites": asdict(sprite_params),
+            "catalog_models": len(sprites)}
+    if init is not None:
+        meta["init"] = init
+    return train(model, _loss, ds, params, out, meta, resume=resume, progress=progress, desc="train mask refiner",
+                 show=("total", "bce", "dice"))
