@@ -42,9 +42,10 @@ class Settings(BaseSettings):
     detector_refine: bool = Field(
         default=True, description="net: each SegNet mask is re-segmented by CADPOSE_MASK_REFINER (tighter masks)")
     mask_refiner: str = Field(
-        default="grabcut", description="net, with CADPOSE_DETECTOR_REFINE: grabcut (seeded by SegNet's mask, ~+30 ms "
-                                       "per object) | net (MaskNet on the object's crop) | net+grabcut (GrabCut seeded "
-                                       "by MaskNet's mask)")
+        default="union", description="net, with CADPOSE_DETECTOR_REFINE: union (GrabCut's and MaskNet's masks, each "
+                                     "seeded by SegNet's, united) | grabcut (seeded by SegNet's mask, ~+30 ms per "
+                                     "object) | net (MaskNet on the object's crop, ~8 ms) | net+grabcut (GrabCut "
+                                     "seeded by MaskNet's mask)")
     mask_refiner_weights: Path | None = Field(
         default=None, description="MaskNet weights file (default: the shipped MaskNet checkpoint)")
     pose_weights: Path | None = Field(

@@ -125,12 +125,14 @@ def test_detector_factory_chains_the_refiners_the_settings_name(small_settings, 
     base = {"detector": "net", "data_dir": small_settings.data_dir, "mask_refiner_weights": path}
     net = make_detector(Settings(**base, mask_refiner="net"))
     both = make_detector(Settings(**base, mask_refiner="net+grabcut"))
-    plain = make_detector(Settings(**base))  # the default: GrabCut alone
+    plain = make_detector(Settings(**base, mask_refiner="grabcut"))
+    union = make_detector(Settings(**base))  # the default: GrabCut's and MaskNet's masks united
     off = make_detector(Settings(**base, mask_refiner="net", detector_refine=False))
-    assert "masknet" in net.version and "grabcut" not in net.version
-    assert "masknet" in both.version and "grabcut" in both.version
-    assert "masknet" not in plain.version and "grabcut" in plain.version
-    assert off.refiner is None and not off.refine_grabcut
+    assert "masknet" in net.version and "grabcut" not in net.version and not net.union
+    assert "masknet" in both.version and "grabcut" in both.version and not both.union
+    assert "masknet" not in plain.version and "grabcut" in plain.version and plain.refiner is None
+    assert union.union and "union(masknet" in union.version
+    assert off.refiner is None and not off.refine_grabcut and not off.union
     with pytest.raises(ValueError):
         make_detector(Settings(**base, mask_refiner="magic"))
     catalog = Catalog.from_settings(small_settings)
@@ -141,3 +143,7 @@ def test_detector_factory_chains_the_refiners_the_settings_name(small_settings, 
     # the (untrained) network changes the mask, SegNet's category and score stay
     assert refined.category == raw.category and refined.score == raw.score
     assert refined.mask.shape == raw.mask.shape and not np.array_equal(refined.mask, raw.mask)
+    # united: every pixel either refiner keeps
+    (u,) = union.detect(scene.rgb)
+    (g,) = plain.detect(scene.rgb)
+    assert np.array_equal(u.mask, g.mask | refined.mask) and u.category == raw.category

@@ -83,15 +83,16 @@ def make_detector(settings) -> Detector:
         from workers.stages.detect_net import NetDetector, default_weights
 
         method = settings.mask_refiner
-        if method not in ("grabcut", "net", "net+grabcut"):
-            raise ValueError(f"unknown CADPOSE_MASK_REFINER {method!r}: grabcut, net or net+grabcut")
+        if method not in ("grabcut", "net", "net+grabcut", "union"):
+            raise ValueError(f"unknown CADPOSE_MASK_REFINER {method!r}: grabcut, net, net+grabcut or union")
         refiner = None
-        if settings.detector_refine and method.startswith("net"):
+        if settings.detector_refine and method != "grabcut":
             from workers.stages.mask_refine_net import NetMaskRefiner
 
             refiner = NetMaskRefiner(settings.mask_refiner_weights, device=settings.device)
         return NetDetector(settings.detector_weights or default_weights(), device=settings.device,
-                           refine_grabcut=settings.detector_refine and method.endswith("grabcut"), refiner=refiner)
+                           refine_grabcut=settings.detector_refine and method != "net", refiner=refiner,
+                           union=method == "union")
     if kind == "maskrcnn":
         from workers.stages.detect_maskrcnn import MaskRCNNConfig, MaskRCNNDetector
 

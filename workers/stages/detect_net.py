@@ -5,12 +5,13 @@ sides multiples of 4) and padded to multiples of 32; instances are decoded at 1/
 (Panoptic-DeepLab grouping) and their masks upsampled to the work image (foreground probability
 bilinearly, so outlines are smooth).
 
-SegNet finds the objects and names their category; GrabCut then re-segments each of them
-(``refine_grabcut``, CADPOSE_DETECTOR_REFINE), started from SegNet's own mask
-(workers/stages/mask_refine.py): its masks follow the photo's edges and thin parts (median mask
-IoU 0.83 -> 0.91 on the yardstick, ~25 ms per object). CADPOSE_MASK_REFINER=net re-segments them
-with MaskNet instead (workers/stages/mask_refine_net.py: 0.88, ~8 ms per object), net+grabcut with
-MaskNet and then GrabCut seeded by its mask. With a client box, GrabCut segments inside
+SegNet finds the objects and names their category; each mask is then re-segmented
+(CADPOSE_DETECTOR_REFINE, CADPOSE_MASK_REFINER), by default twice, both started from SegNet's own
+mask, and united (``union``): GrabCut (``refine_grabcut``, workers/stages/mask_refine.py) follows
+the photo's edges (median mask IoU 0.83 -> 0.91 on the yardstick, ~25 ms per object); MaskNet
+(``refiner``, workers/stages/mask_refine_net.py: 0.88, ~8 ms) keeps parts GrabCut drops. Either
+alone, or MaskNet then GrabCut seeded by its mask, are options (docs/BENCHMARKS.md, "MaskNet: a
+mask refiner trained here"). With a client box, GrabCut segments inside
 that box, started from the box alone (SegNet's masks of such crops are worse seeds, measured), and
 SegNet, run on the box plus half its size on every side (a tight crop makes the object larger
 than any in training), still gives the category.
@@ -37,7 +38,8 @@ def default_weights() -> Path:
 
 class NetDetector:
     def __init__(self, weights: str | Path, device: str = "auto", params: DecodeParams = DecodeParams(),
-                 hint_margin: float = 0.5, hint_grabcut: bool = True, refine_grabcut: bool = False, refiner=None):
+                 hint_margin: float = 0.5, hint_grabcut: bool = True, refine_grabcut: bool = False, refiner=None,
+                 union: bool = False):
         self.model, self.config = load_network(weights, "segnet", SegNetConfig, SegNet, device)
         self.device = next(self.model.parameters()).device
         example = torch.rand(1, 3, 288, 384, generator=torch.Generator().manual_seed(0)) * 255
@@ -47,11 +49,17 @@ class NetDetector:
         self.hint_grabcut = hint_grabcut  # client box: GrabCut's mask inside it (measured tighter), SegNet's category
         self.refine_grabcut = refine_grabcut  # no box: GrabCut seeded by each SegNet mask (tighter, +~25 ms each)
         self.refiner = refiner  # no box: a NetMaskRefiner re-segments each SegNet mask first (GrabCut's seed then)
+        # ... or, with union and both: GrabCut and the refiner each re-segment SegNet's mask, and the
+        # object is where either says it is (each misses parts the other keeps: measured better than either)
+        self.union = union and refiner is not None and refine_grabcut
         self.refine_params = SeededGrabCut()
         self.hint_params = SeededGrabCut(enlarge=0.0, slack=0.0, iters=3)  # outside the client's box is background
         self.categories = list(self.config.categories)
-        self.version = (f"{self.config.version}-{Path(weights).stem}" + (f"+{refiner.version}" if refiner else "")
-                        + ("+grabcut-seeded" if refine_grabcut else ""))
+        if self.union:
+            self.version = f"{self.config.version}-{Path(weights).stem}+union({refiner.version},grabcut-seeded)"
+        else:
+            self.version = (f"{self.config.version}-{Path(weights).stem}" + (f"+{refiner.version}" if refiner else "")
+                            + ("+grabcut-seeded" if refine_grabcut else ""))
 
     # -- one forward pass ----------------------------------------------------------------------
     def _run(self, rgb: np.ndarray) -> list:
@@ -102,6 +110,11 @@ class NetDetector:
         return Instance(bbox=mask_bbox(mask) or inst.bbox, mask=mask, score=inst.score, category=inst.category,
                         category_probs=inst.category_probs)
 
+    def _united(self, rgb: np.ndarray, inst: Instance) -> Instance:
+        mask = self._refined(rgb, inst).mask | self.refiner.refine(rgb, inst.mask)
+        return Instance(bbox=mask_bbox(mask) or inst.bbox, mask=mask, score=inst.score, category=inst.category,
+                        category_probs=inst.category_probs)
+
     # -- the Detector interface ----------------------------------------------------------------
     def detect(self, rgb: np.ndarray, max_objects: int = 1, hint_bbox=None) -> list[Instance]:
         check_rgb(rgb)
@@ -109,6 +122,8 @@ class NetDetector:
         if hint_bbox is None:
             out = [self._instance(d) for d in self._run(rgb)]
             out = [i for i in out if i is not None][: max(1, int(max_objects))]
+            if self.union:
+                return [self._united(rgb, i) for i in out]
             if self.refiner is not None:
                 out = [self._net_refined(rgb, i) for i in out]
             if not self.refine_grabcut:
