@@ -43,9 +43,9 @@ class PipelineConfig:
     min_inliers: int = 4
     # fused scorer (workers/stages/rerank.py): conditional-logit weights of (refined IoU, silhouette
     # IoU, log(1 + inliers), s_AT, identity, ncc, colour, lab, hog, hist), fitted by `cadpose bench
-    # fit-scorer` on the tuning sets (seeds 1 and 2)
-    fused_weights: tuple[float, ...] = (2.358, 2.108, 1.294, 2.671, 0.255, 0.898, -1.087, 8.698, 5.073, 4.531)
-    confidence_calibration: tuple[float, ...] = (0.236, 4.256, -0.4, -0.52)  # sigmoid(a z + b log share + c + d log n_placed)
+    # fit-scorer` on the tuning sets (seeds 1 and 2), on the detector's default (union) masks
+    fused_weights: tuple[float, ...] = (4.898, 0.011, 1.36, 2.595, 0.284, 1.542, 3.215, 8.604, 3.472, 3.385)
+    confidence_calibration: tuple[float, ...] = (0.229, 5.806, -1.599, 0.135)  # sigmoid(a z + b log share + c + d log n_placed)
     rerank_top: int = 4  # candidates placed and compared by rendering (measured 1-5 and all)
     rerank_extend_below: float = 0.8  # best placed one's confidence below this: place more ...
     rerank_extend_top: int = 10  # ... up to this many in all (measured: docs/BENCHMARKS.md)
