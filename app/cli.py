@@ -432,7 +432,7 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--variant", default="proposed", choices=["baseline", "vuf", "vuf_gce", "vuf_full", "proposed"])
     tm = tsub.add_parser("mask-refiner", help="MaskNet, which re-segments each detection from its crop "
                                               "(progress bar, checkpoints, resume)")
-    tm.add_argument("--width", type=int, default=16, help="channels of the full-resolution stage (MaskNetConfig.width)")
+    tm.add_argument("--width", type=int, default=16, help="channels of the half-resolution stage (MaskNetConfig.width)")
     tm.add_argument("--size", type=int, default=128, help="crop side in px, a multiple of 16")
     tm.add_argument("--data", nargs="*", default=[], metavar="FIELD=JSON",
                     help="training-data overrides (workers/training/train_mask_refiner.py RefinerData), e.g. close_p=0.3")
@@ -440,7 +440,7 @@ def build_parser() -> argparse.ArgumentParser:
                      (tm, "MaskNet weights file (same width/size)")):
         sp.add_argument("--init", help=f"continue from this {what} under a new schedule; use a new --seed so it "
                                        "sees new samples")
-    for sp, steps, batch in ((td, 4500, 16), (tp, 4000, 32), (tm, 6000, 32)):
+    for sp, steps, batch in ((td, 4500, 16), (tp, 4000, 32), (tm, 2400, 32)):
         sp.add_argument("--out", help="weights file (default: under <data dir>/train/)")
         sp.add_argument("--steps", type=int, default=steps)
         sp.add_argument("--batch", type=int, default=batch)

@@ -17,10 +17,11 @@ SIL_FILL = 0.47  # enclosing radius -> this fraction of the crop side
 
 def mask_bbox(mask: np.ndarray) -> tuple[float, float, float, float] | None:
     """(H, W) bool -> [x0, y0, x1, y1] in continuous pixel-edge coordinates, or None if empty."""
-    ys, xs = np.nonzero(mask)
-    if len(xs) == 0:
+    # rows and columns that hold the mask, not every pixel's index: ~10x cheaper on a photo-sized mask
+    cols, rows = np.flatnonzero(mask.any(0)), np.flatnonzero(mask.any(1))
+    if len(cols) == 0:
         return None
-    return float(xs.min()) - 0.5, float(ys.min()) - 0.5, float(xs.max()) + 0.5, float(ys.max()) + 0.5
+    return float(cols[0]) - 0.5, float(rows[0]) - 0.5, float(cols[-1]) + 0.5, float(rows[-1]) + 0.5
 
 
 def bbox_crop_affine(bbox, size: int, margin: float = BBOX_MARGIN) -> np.ndarray:

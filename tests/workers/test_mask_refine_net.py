@@ -93,6 +93,16 @@ def test_training_samples_then_weights_load_through_the_refiner(small_settings, 
     coarse = x[3] > 0.5
     assert 0.3 < _iou(coarse.numpy(), (y[0] > 0.5).numpy()) < 1.0  # the input errs; the target is exact
 
+    # a warm start records where it started from in the new checkpoint's meta
+    from workers.nets.weights import load_checkpoint
+
+    again = train_mask_refiner(Catalog.from_settings(small_settings), tmp_path / "m2.safetensors",
+                               small_settings.data_dir / "sprites", TrainParams(steps=1, batch=2, workers=0, warmup=1, seed=1),
+                               sprite_params=SpriteParams(per_model=4, size=96), net=net, init_weights=str(out),
+                               progress=False)
+    init = load_checkpoint(again)[1]["init"]
+    assert init["file"] == "m.safetensors" and init["steps_done"] == 2 and init["seed"] == 0
+
     refiner = NetMaskRefiner(out)
     assert refiner.config == net and refiner.version.startswith("masknet-1")
     rgb = np.random.default_rng(0).integers(0, 255, (120, 160, 3)).astype(np.uint8)

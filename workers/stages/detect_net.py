@@ -18,6 +18,7 @@ than any in training), still gives the category.
 """
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -102,18 +103,14 @@ class NetDetector:
         """inst with its mask re-segmented by GrabCut (mask_refine), seeded from SegNet's mask or
         from the box alone, in `box` when given (the client's); SegNet's score and category are kept."""
         mask = refine_mask(rgb, inst.mask if seeded else None, params or self.refine_params, box=box)
-        return Instance(bbox=mask_bbox(mask) or box or inst.bbox, mask=mask, score=inst.score, category=inst.category,
-                        category_probs=inst.category_probs)
+        return _remasked(inst, mask, box)
 
     def _net_refined(self, rgb: np.ndarray, inst: Instance) -> Instance:
-        mask = self.refiner.refine(rgb, inst.mask)
-        return Instance(bbox=mask_bbox(mask) or inst.bbox, mask=mask, score=inst.score, category=inst.category,
-                        category_probs=inst.category_probs)
+        return _remasked(inst, self.refiner.refine(rgb, inst.mask))
 
     def _united(self, rgb: np.ndarray, inst: Instance) -> Instance:
-        mask = self._refined(rgb, inst).mask | self.refiner.refine(rgb, inst.mask)
-        return Instance(bbox=mask_bbox(mask) or inst.bbox, mask=mask, score=inst.score, category=inst.category,
-                        category_probs=inst.category_probs)
+        """GrabCut's and the refiner's masks, each seeded by SegNet's, united."""
+        return _remasked(inst, refine_mask(rgb, inst.mask, self.refine_params) | self.refiner.refine(rgb, inst.mask))
 
     # -- the Detector interface ----------------------------------------------------------------
     def detect(self, rgb: np.ndarray, max_objects: int = 1, hint_bbox=None) -> list[Instance]:
@@ -147,3 +144,9 @@ class NetDetector:
             box[int(np.ceil(y0)):int(np.floor(y1)) + 1, int(np.ceil(x0)):int(np.floor(x1)) + 1] = True
             return [Instance(bbox=(x0, y0, x1, y1), mask=box, score=0.0)]
         return [best]
+
+
+def _remasked(inst: Instance, mask: np.ndarray, box=None) -> Instance:
+    """inst with a new mask (and the mask's box; `box`, then inst's own, when it is empty): the
+    detector's score and category are kept."""
+    return replace(inst, bbox=mask_bbox(mask) or box or inst.bbox, mask=mask)

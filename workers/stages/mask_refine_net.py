@@ -48,7 +48,9 @@ def _cut(image: np.ndarray, window: tuple[int, int, int]) -> np.ndarray:
 
 def cut_crop(image: np.ndarray, window: tuple[int, int, int], size: int) -> np.ndarray:
     """The window of image resampled to size x size (area-averaged when shrinking); bool -> float32."""
-    part = _cut(image.astype(np.float32) if image.dtype == bool else image, window)
+    part = _cut(image, window)  # the window first: converting the whole photo's mask cost more than the net
+    if part.dtype == bool:
+        part = part.astype(np.float32)
     interp = cv2.INTER_AREA if window[2] > size else cv2.INTER_LINEAR
     return cv2.resize(part, (size, size), interpolation=interp)
 
@@ -68,7 +70,7 @@ def paste_crop(prob: np.ndarray, window: tuple[int, int, int], hw: tuple[int, in
 def crop_input(rgb: np.ndarray, coarse: np.ndarray, window, size: int) -> np.ndarray:
     """-> (4, size, size) float32: the crop's RGB 0..255 and its coarse mask 0..1."""
     c = cut_crop(rgb, window, size).astype(np.float32)
-    m = cut_crop(coarse.astype(bool), window, size)
+    m = cut_crop(coarse.astype(bool, copy=False), window, size)
     return np.concatenate([c.transpose(2, 0, 1), m[None]], 0)
 
 

@@ -77,9 +77,24 @@ def lr_at(step: int, p: TrainParams) -> float:
     return p.lr * 0.5 * (1 + math.cos(math.pi * min(1.0, q)))
 
 
+def sprite_run(catalog, sprite_dir: Path, sprite_params, params: TrainParams, progress: bool = True):
+    """A training run's start: torch's threads and seed from params, the catalog's sprite bank
+    (rendered where missing). -> (sprites, their categories sorted)."""
+    from workers.training.sprites import build_sprite_bank
+
+    torch.set_num_threads(params.threads)
+    torch.manual_seed(params.seed)
+    sprites = build_sprite_bank(catalog, sprite_dir, sprite_params, progress=progress)
+    return sprites, sorted({s.category for s in sprites})
+
+
 def train(model: torch.nn.Module, loss_fn, dataset, params: TrainParams, out: Path, meta: dict,
-          resume: bool = True, progress: bool = True, desc: str = "train", show=("total",)) -> Path:
-    """loss_fn(model, batch) -> dict of named scalar losses with 'total'. dataset[i] is sample i."""
+          resume: bool = True, progress: bool = True, desc: str = "train", show=("total",),
+          init: dict | None = None) -> Path:
+    """loss_fn(model, batch) -> dict of named scalar losses with 'total'. dataset[i] is sample i.
+    init: warm_start's record of the checkpoint the model started from, kept in the meta."""
+    if init is not None:
+        meta = {**meta, "init": init}
     from tqdm import tqdm
 
     out = Path(out)

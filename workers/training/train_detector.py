@@ -8,9 +8,9 @@ import torch
 
 from workers.nets.segnet import SegNet, SegNetConfig, load_backbone, segnet_loss
 from workers.nets.segnet_codec import encode
-from workers.training.loop import SeededSpriteDataset, TrainParams, train, warm_start
+from workers.training.loop import SeededSpriteDataset, TrainParams, sprite_run, train, warm_start
 from workers.training.scenes import SceneParams, make_scene
-from workers.training.sprites import SpriteParams, build_sprite_bank
+from workers.training.sprites import SpriteParams
 
 
 class SceneDataset(SeededSpriteDataset):
@@ -32,10 +32,7 @@ def train_detector(catalog, out: Path, sprite_dir: Path, params: TrainParams = T
                    net: SegNetConfig | None = None, resume: bool = True, backbone_weights: str | None = None,
                    init_weights: str | None = None, progress: bool = True) -> Path:
     """init_weights: a SegNet checkpoint of the same config to continue from (loop.warm_start)."""
-    torch.set_num_threads(params.threads)
-    torch.manual_seed(params.seed)
-    sprites = build_sprite_bank(catalog, sprite_dir, sprite_params, progress=progress)
-    categories = sorted({s.category for s in sprites})
+    sprites, categories = sprite_run(catalog, sprite_dir, sprite_params, params, progress)
     net = SegNetConfig.from_dict({**(net or SegNetConfig()).to_dict(), "categories": tuple(categories)})
     model = SegNet(net)
     if backbone_weights:
@@ -44,8 +41,6 @@ def train_detector(catalog, out: Path, sprite_dir: Path, params: TrainParams = T
     ds = SceneDataset(sprites, categories, scene, params.seed, params.steps * params.batch)
     meta = {"kind": "segnet", "config": net.to_dict(), "scene": asdict(scene), "sprites": asdict(sprite_params),
             "catalog_models": len(sprites)}
-    if init is not None:
-        meta["init"] = init
     return train(model, _loss, ds, params, out, meta, resume=resume, progress=progress, desc="train detector",
-                 show=("total", "semantic", "center"))
+                 show=("total", "semantic", "center"), init=init)
 

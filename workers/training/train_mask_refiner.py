@@ -19,9 +19,9 @@ from cad_store.views import mask_bbox
 from workers.nets.masknet import MaskNet, MaskNetConfig, masknet_loss
 from workers.stages.mask_refine_net import crop_input, crop_window, cut_crop
 from workers.training.coarse_masks import simulate_coarse
-from workers.training.loop import SeededSpriteDataset, TrainParams, train, warm_start
+from workers.training.loop import SeededSpriteDataset, TrainParams, sprite_run, train, warm_start
 from workers.training.scenes import SceneParams, make_scene
-from workers.training.sprites import SpriteParams, build_sprite_bank
+from workers.training.sprites import SpriteParams
 
 
 def _scene_default() -> SceneParams:
@@ -67,16 +67,11 @@ def train_mask_refiner(catalog, out: Path, sprite_dir: Path, params: TrainParams
                        data: RefinerData = RefinerData(), sprite_params: SpriteParams = SpriteParams(),
                        net: MaskNetConfig = MaskNetConfig(), resume: bool = True, init_weights: str | None = None,
                        progress: bool = True) -> Path:
-    torch.set_num_threads(params.threads)
-    torch.manual_seed(params.seed)
-    sprites = build_sprite_bank(catalog, sprite_dir, sprite_params, progress=progress)
-    categories = sorted({s.category for s in sprites})
+    sprites, categories = sprite_run(catalog, sprite_dir, sprite_params, params, progress)
     model = MaskNet(net)
     init = warm_start(model, init_weights, "masknet", net) if init_weights else None
     ds = MaskCropDataset(sprites, categories, (data, net), params.seed, params.steps * params.batch)
     meta = {"kind": "masknet", "config": net.to_dict(), "data": asdict(data), "sprites": asdict(sprite_params),
             "catalog_models": len(sprites)}
-    if init is not None:
-        meta["init"] = init
     return train(model, _loss, ds, params, out, meta, resume=resume, progress=progress, desc="train mask refiner",
-                 show=("total", "bce", "dice"))
+                 show=("total", "bce", "dice"), init=init)

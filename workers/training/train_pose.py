@@ -8,9 +8,9 @@ import torch
 
 from workers.nets.pose_losses import PoseLossWeights, pose_loss
 from workers.nets.posenet import PoseNet, PoseNetConfig, load_backbone
-from workers.training.loop import SeededSpriteDataset, TrainParams, train, warm_start
+from workers.training.loop import SeededSpriteDataset, TrainParams, sprite_run, train, warm_start
 from workers.training.pose_crops import PoseCropParams, make_pose_crop
-from workers.training.sprites import SpriteParams, build_sprite_bank
+from workers.training.sprites import SpriteParams
 
 
 class PoseCropDataset(SeededSpriteDataset):
@@ -32,10 +32,7 @@ def train_pose(catalog, out: Path, sprite_dir: Path, params: TrainParams, net: P
                progress: bool = True) -> Path:
     """init_weights: a PoseNet checkpoint of the same config to continue from under a fresh schedule
     (a warm start: the samples drawn depend on params.seed, so give it a new one)."""
-    torch.set_num_threads(params.threads)
-    torch.manual_seed(params.seed)
-    sprites = build_sprite_bank(catalog, sprite_dir, sprite_params, progress=progress)
-    categories = sorted({s.category for s in sprites})
+    sprites, categories = sprite_run(catalog, sprite_dir, sprite_params, params, progress)
     net = PoseNetConfig.from_dict({**net.to_dict(), "categories": tuple(categories), "input_size": crop.size})
     model = PoseNet(net)
     if backbone_weights:
@@ -50,7 +47,5 @@ def train_pose(catalog, out: Path, sprite_dir: Path, params: TrainParams, net: P
     ds = PoseCropDataset(sprites, categories, crop, params.seed, params.steps * params.batch)
     meta = {"kind": "posenet", "config": net.to_dict(), "crop": asdict(crop), "sprites": asdict(sprite_params),
             "loss": asdict(weights), "catalog_models": len(sprites)}
-    if init is not None:
-        meta["init"] = init
     return train(model, loss, ds, params, out, meta, resume=resume, progress=progress, desc=f"train pose ({net.variant})",
-                 show=("total", "bins", "category"))
+                 show=("total", "bins", "category"), init=init)
