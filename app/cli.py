@@ -237,6 +237,10 @@ def cmd_bench(args) -> int:
 
         s = _settings().model_copy(update={"detector": args.detector, "detector_weights": args.weights})
         evaluate_detector(Path(args.set), make_detector(s), limit=args.limit, hint=not args.no_hint)
+    elif args.action == "masks":
+        from workers.bench.mask_eval import evaluate_masks
+
+        print(evaluate_masks(Path(args.set), args.weights or _settings().mask_refiner_weights, limit=args.limit))
     elif args.action == "identity":
         from workers.bench.identity_eval import evaluate_identity, identity_table
 
@@ -347,6 +351,15 @@ def cmd_train(args) -> int:
         from workers.training.train_mask_refiner import RefinerData
 
         data = RefinerData(**parse_overrides(args.data, RefinerData))
+        if args.rendered_scenes:
+            from dataclasses import replace
+
+            from workers.stages.detect_net import NetDetector, default_weights
+            from workers.training.rendered_scenes import build_rendered_bank
+
+            bank = build_rendered_bank(_catalog(), s.data_dir / "train" / "rendered-scenes", args.rendered_scenes,
+                                       NetDetector(s.detector_weights or default_weights(), device=s.device))
+            data = replace(data, rendered_dir=str(bank), rendered_p=data.rendered_p or 0.5)
         path = train_mask_refiner(_catalog(), out, s.data_dir / "train" / "sprites", params, sprite_params=sprites,
                                   data=data, net=MaskNetConfig(width=args.width, size=args.size),
                                   resume=not args.no_resume, init_weights=args.init)
@@ -436,6 +449,9 @@ def build_parser() -> argparse.ArgumentParser:
     tm.add_argument("--size", type=int, default=128, help="crop side in px, a multiple of 16")
     tm.add_argument("--data", nargs="*", default=[], metavar="FIELD=JSON",
                     help="training-data overrides (workers/training/train_mask_refiner.py RefinerData), e.g. close_p=0.3")
+    tm.add_argument("--rendered-scenes", type=int, default=0, metavar="N",
+                    help="also learn from N 3D-rendered scenes with SegNet's own masks (rendered once under "
+                         "<data dir>/train/rendered-scenes; RefinerData.rendered_p of the samples, 0.5 unless set)")
     for sp, what in ((td, "SegNet weights file (same backbone)"), (tp, "PoseNet weights file (same backbone/variant)"),
                      (tm, "MaskNet weights file (same width/size)")):
         sp.add_argument("--init", help=f"continue from this {what} under a new schedule; use a new --seed so it "
@@ -524,6 +540,10 @@ def build_parser() -> argparse.ArgumentParser:
     bco.add_argument("--out", default="out/compare-overlays.jpg")
     bsub.add_parser("render", help="time depth-only (refine) and colour (cache, fused scorer) renders per model")
     bsub.add_parser("cache", help="time the cache build and (category, bin) lookups")
+    bm = bsub.add_parser("masks", help="every mask refiner on the same SegNet masks: mask IoU and time per object")
+    bm.add_argument("--set", default="out/bench/default")
+    bm.add_argument("--weights", help="MaskNet weights file (default: CADPOSE_MASK_REFINER_WEIGHTS, else the shipped)")
+    bm.add_argument("--limit", type=int)
     bf = bsub.add_parser("features", help="compare local features for retrieval")
     bf.add_argument("--categories", default="chair,car")
     bf.add_argument("--n", type=int, default=40)

@@ -46,6 +46,9 @@ class Settings(BaseSettings):
                                      "seeded by SegNet's, united) | grabcut (seeded by SegNet's mask, ~+30 ms per "
                                      "object) | net (MaskNet on the object's crop, ~8 ms) | net+grabcut (GrabCut "
                                      "seeded by MaskNet's mask)")
+    mask_edge_snap: bool = Field(
+        default=True, description="net: each detected mask's outline is moved onto the photo's edges by a guided "
+                                   "filter at full size (~5 ms per object)")
     mask_refiner_weights: Path | None = Field(
         default=None, description="MaskNet weights file (default: the shipped MaskNet checkpoint)")
     pose_weights: Path | None = Field(

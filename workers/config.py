@@ -43,9 +43,10 @@ class PipelineConfig:
     min_inliers: int = 4
     # fused scorer (workers/stages/rerank.py): conditional-logit weights of (refined IoU, silhouette
     # IoU, log(1 + inliers), s_AT, identity, ncc, colour, lab, hog, hist), fitted by `cadpose bench
-    # fit-scorer` on the tuning sets (seeds 1 and 2), on the detector's default (union) masks
-    fused_weights: tuple[float, ...] = (4.898, 0.011, 1.36, 2.595, 0.284, 1.542, 3.215, 8.604, 3.472, 3.385)
-    confidence_calibration: tuple[float, ...] = (0.229, 5.806, -1.599, 0.135)  # sigmoid(a z + b log share + c + d log n_placed)
+    # fit-scorer` on the tuning sets (seeds 1 and 2), on the detector's default masks (MaskNet v2's
+    # and GrabCut's united, outlines snapped to the photo's edges)
+    fused_weights: tuple[float, ...] = (4.663, 0.666, 0.889, 2.974, 0.276, 0.891, 5.495, 8.642, 3.414, 2.073)
+    confidence_calibration: tuple[float, ...] = (0.228, 3.511, -1.032, -0.555)  # sigmoid(a z + b log share + c + d log n_placed)
     rerank_top: int = 4  # candidates placed and compared by rendering (measured 1-5 and all)
     rerank_extend_below: float = 0.8  # best placed one's confidence below this: place more ...
     rerank_extend_top: int = 10  # ... up to this many in all (measured: docs/BENCHMARKS.md)

@@ -132,7 +132,8 @@ def test_detector_factory_chains_the_refiners_the_settings_name(small_settings, 
     torch.manual_seed(0)
     path = save_checkpoint(tmp_path / "m.safetensors", MaskNet(MaskNetConfig(size=64, width=8)).state_dict(),
                            {"kind": "masknet", "config": MaskNetConfig(size=64, width=8).to_dict()})
-    base = {"detector": "net", "data_dir": small_settings.data_dir, "mask_refiner_weights": path}
+    # outlines not snapped to edges (tests/workers/test_mask_edges.py): the refiners' own masks compared
+    base = {"detector": "net", "data_dir": small_settings.data_dir, "mask_refiner_weights": path, "mask_edge_snap": False}
     net = make_detector(Settings(**base, mask_refiner="net"))
     both = make_detector(Settings(**base, mask_refiner="net+grabcut"))
     plain = make_detector(Settings(**base, mask_refiner="grabcut"))
@@ -157,3 +158,25 @@ def test_detector_factory_chains_the_refiners_the_settings_name(small_settings, 
     (u,) = union.detect(scene.rgb)
     (g,) = plain.detect(scene.rgb)
     assert np.array_equal(u.mask, g.mask | refined.mask) and u.category == raw.category
+
+
+def test_rendered_scenes_carry_segnets_masks_into_training_samples(small_settings, tmp_path):
+    from cad_store.catalog import Catalog
+    from workers.stages.detect_net import NetDetector, default_weights
+    from workers.training.rendered_scenes import RenderedBank, build_rendered_bank
+    from workers.training.train_mask_refiner import MaskCropDataset, RefinerData
+
+    root = build_rendered_bank(Catalog.from_settings(small_settings), tmp_path / "bank", 6, NetDetector(default_weights()),
+                               progress=False)
+    bank = RenderedBank(root)
+    assert 1 <= len(bank) <= 6  # scenes SegNet found the object in
+    rgb, coarse, exact = bank[0]
+    assert rgb.shape[:2] == coarse.shape == exact.shape and rgb.shape[0] in (480, 600, 640, 768, 800)
+    assert 0.3 < _iou(coarse, exact) < 1.0  # SegNet's own mask: close, not exact
+    net = MaskNetConfig(size=64, width=8)
+    ds = MaskCropDataset([], [], (RefinerData(rendered_p=1.0, rendered_dir=str(root), rendered_simulated_p=0.0), net), 0, 4)
+    x, y = ds[0]
+    assert x.shape == (4, 64, 64) and y.shape == (1, 64, 64) and 0 < float(y.mean()) < 1
+    assert torch.equal(ds[0][1], y)  # reproducible
+    with pytest.raises(ValueError):
+        RenderedBank(tmp_path)  # no bank there

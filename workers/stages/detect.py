@@ -90,9 +90,11 @@ def make_detector(settings) -> Detector:
             from workers.stages.mask_refine_net import NetMaskRefiner
 
             refiner = NetMaskRefiner(settings.mask_refiner_weights, device=settings.device)
+        from workers.stages.mask_edges import EdgeSnap
+
         return NetDetector(settings.detector_weights or default_weights(), device=settings.device,
                            refine_grabcut=settings.detector_refine and method != "net", refiner=refiner,
-                           union=method == "union")
+                           union=method == "union", edge_snap=EdgeSnap() if settings.mask_edge_snap else None)
     if kind == "maskrcnn":
         from workers.stages.detect_maskrcnn import MaskRCNNConfig, MaskRCNNDetector
 

@@ -9,7 +9,9 @@ SegNet finds the objects and names their category; each mask is then re-segmente
 (CADPOSE_DETECTOR_REFINE, CADPOSE_MASK_REFINER), by default twice, both started from SegNet's own
 mask, and united (``union``): GrabCut (``refine_grabcut``, workers/stages/mask_refine.py) follows
 the photo's edges (median mask IoU 0.83 -> 0.91 on the yardstick, ~25 ms per object); MaskNet
-(``refiner``, workers/stages/mask_refine_net.py: 0.88, ~8 ms) keeps parts GrabCut drops. Either
+(``refiner``, workers/stages/mask_refine_net.py: 0.91, ~8 ms) keeps parts GrabCut drops; then
+(``edge_snap``, workers/stages/mask_edges.py) the united outline is moved onto the photo's edges
+at full size. Either
 alone, or MaskNet then GrabCut seeded by its mask, are options (docs/BENCHMARKS.md, "MaskNet: a
 mask refiner trained here"). With a client box, GrabCut segments inside
 that box, started from the box alone (SegNet's masks of such crops are worse seeds, measured), and
@@ -31,6 +33,7 @@ from workers.nets.segnet import SegNet, SegNetConfig
 from workers.nets.segnet_codec import DecodeParams, decode
 from workers.nets.weights import SHIPPED_DIR, load_network
 from workers.stages.detect import Instance, clip_hint, check_rgb
+from workers.stages.mask_edges import EdgeSnap, snap_to_edges
 from workers.stages.mask_refine import SeededGrabCut, refine_mask
 
 def default_weights() -> Path:
@@ -40,7 +43,7 @@ def default_weights() -> Path:
 class NetDetector:
     def __init__(self, weights: str | Path, device: str = "auto", params: DecodeParams = DecodeParams(),
                  hint_margin: float = 0.5, hint_grabcut: bool = True, refine_grabcut: bool = False, refiner=None,
-                 union: bool = False):
+                 union: bool = False, edge_snap: EdgeSnap | None = None):
         self.model, self.config = load_network(weights, "segnet", SegNetConfig, SegNet, device)
         self.device = next(self.model.parameters()).device
         example = torch.rand(1, 3, 288, 384, generator=torch.Generator().manual_seed(0)) * 255
@@ -53,6 +56,7 @@ class NetDetector:
         # ... or, with union and both: GrabCut and the refiner each re-segment SegNet's mask, and the
         # object is where either says it is (each misses parts the other keeps: measured better than either)
         self.union = union and refiner is not None and refine_grabcut
+        self.edge_snap = edge_snap  # no box: each final mask's outline moved onto the photo's edges
         self.refine_params = SeededGrabCut()
         self.hint_params = SeededGrabCut(enlarge=0.0, slack=0.0, iters=3)  # outside the client's box is background
         self.categories = list(self.config.categories)
@@ -61,6 +65,8 @@ class NetDetector:
         else:
             self.version = (f"{self.config.version}-{Path(weights).stem}" + (f"+{refiner.version}" if refiner else "")
                             + ("+grabcut-seeded" if refine_grabcut else ""))
+        if edge_snap is not None:
+            self.version += f"+edges(r{edge_snap.radius_frac:g})"
 
     # -- one forward pass ----------------------------------------------------------------------
     def _run(self, rgb: np.ndarray) -> list:
@@ -120,12 +126,15 @@ class NetDetector:
             out = [self._instance(d) for d in self._run(rgb)]
             out = [i for i in out if i is not None][: max(1, int(max_objects))]
             if self.union:
-                return [self._united(rgb, i) for i in out]
-            if self.refiner is not None:
-                out = [self._net_refined(rgb, i) for i in out]
-            if not self.refine_grabcut:
+                out = [self._united(rgb, i) for i in out]
+            else:
+                if self.refiner is not None:
+                    out = [self._net_refined(rgb, i) for i in out]
+                if self.refine_grabcut:
+                    out = [self._refined(rgb, i) for i in out]
+            if self.edge_snap is None:
                 return out
-            return [self._refined(rgb, i) for i in out]
+            return [_remasked(i, snap_to_edges(rgb, i.mask, self.edge_snap)) for i in out]
         x0, y0, x1, y1 = clip_hint(hint_bbox, W, H)
         m = self.hint_margin * max(x1 - x0, y1 - y0)
         cx0, cy0 = int(max(0, np.floor(x0 - m))), int(max(0, np.floor(y0 - m)))

@@ -19,6 +19,7 @@ from cad_store.views import mask_bbox
 from workers.nets.masknet import MaskNet, MaskNetConfig, masknet_loss
 from workers.stages.mask_refine_net import crop_input, crop_window, cut_crop
 from workers.training.coarse_masks import simulate_coarse
+from workers.training.rendered_scenes import RenderedBank
 from workers.training.loop import SeededSpriteDataset, TrainParams, sprite_run, train, warm_start
 from workers.training.scenes import SceneParams, make_scene
 from workers.training.sprites import SpriteParams
@@ -37,18 +38,32 @@ class RefinerData:
     # 1000) the network learnt to keep the coarse mask give or take its outline
     close_p: float = 0.35
     open_p: float = 0.35
+    # P(a sample is a 3D-rendered scene of workers/training/rendered_scenes.py, at full size, with
+    # SegNet's own mask as the coarse one) instead of a sprite scene; rendered_dir holds the bank
+    rendered_p: float = 0.0
+    rendered_dir: str = ""
+    rendered_simulated_p: float = 0.25  # ... its coarse mask simulated from the exact one instead
 
 
 class MaskCropDataset(SeededSpriteDataset):
     """Sample i -> ((4, S, S) float input, (1, S, S) float target); params: (RefinerData, MaskNetConfig)."""
 
+    _rendered = None
+
     def sample(self, rng, bank):
         data, net = self.params
-        records = []
-        while not records:
-            image, inst, _, records = make_scene(self.sprites, self.categories, bank, rng, data.scene)
-        exact = inst == int(rng.integers(len(records))) + 1
-        coarse = simulate_coarse(exact, rng, close_p=data.close_p, open_p=data.open_p)
+        if data.rendered_p > 0 and rng.random() < data.rendered_p:
+            if self._rendered is None:
+                self._rendered = RenderedBank(Path(data.rendered_dir))
+            image, coarse, exact = self._rendered[int(rng.integers(len(self._rendered)))]
+            if rng.random() < data.rendered_simulated_p:
+                coarse = simulate_coarse(exact, rng, close_p=data.close_p, open_p=data.open_p)
+        else:
+            records = []
+            while not records:
+                image, inst, _, records = make_scene(self.sprites, self.categories, bank, rng, data.scene)
+            exact = inst == int(rng.integers(len(records))) + 1
+            coarse = simulate_coarse(exact, rng, close_p=data.close_p, open_p=data.open_p)
         j = data.context_jitter
         window = crop_window(mask_bbox(coarse), net.context * float(rng.uniform(1 - j, 1 + j)))
         x = crop_input(image, coarse, window, net.size)

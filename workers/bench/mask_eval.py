@@ -1,0 +1,70 @@
+"""`cadpose bench masks`: every mask refiner on the same SegNet masks of a test set.
+
+For each photo with an object, SegNet's first detection, when its box overlaps the object's
+(IoU >= 0.5, as bench detect matches), is re-segmented by each refiner from the same coarse mask:
+GrabCut seeded by it, MaskNet, their union, and each of those with its outline snapped to the
+photo's edges (workers/stages/mask_edges.py). Printed: mask IoU against the true visible mask
+(median, mean, share >= 0.9) and each refiner's own time per object. Detection, recall and the
+rest of the pipeline are bench detect's and bench run's business.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    u = np.count_nonzero(a | b)
+    return np.count_nonzero(a & b) / u if u else 0.0
+
+
+def evaluate_masks(test_set_dir, refiner_weights=None, limit: int | None = None, progress: bool = True) -> str:
+    from tqdm import tqdm
+
+    from workers.bench.detect_eval import _match, gt_instances
+    from workers.bench.make import load_test_set
+    from workers.stages.detect_net import NetDetector, default_weights
+    from workers.stages.mask_edges import snap_to_edges
+    from workers.stages.mask_refine import SeededGrabCut, refine_mask
+    from workers.stages.mask_refine_net import NetMaskRefiner
+
+    segnet = NetDetector(default_weights())
+    net = NetMaskRefiner(refiner_weights)
+    ious: dict[str, list[float]] = {}
+    ms: dict[str, list[float]] = {}
+
+    def timed(name, fn):
+        t = time.perf_counter()
+        out = fn()
+        ms.setdefault(name, []).append((time.perf_counter() - t) * 1000)
+        return out
+
+    records = [r for r in load_test_set(Path(test_set_dir))[:limit] if r["objects"]]
+    for r in tqdm(records, desc="masks", unit="img", disable=not progress):
+        rgb = cv2.cvtColor(cv2.imread(str(r["path"])), cv2.COLOR_BGR2RGB)
+        preds = segnet.detect(rgb)
+        match = _match(preds, r["objects"])
+        if not match:
+            continue
+        g, k, _ = match[0]
+        truth, coarse = gt_instances(r) == g + 1, preds[k].mask
+        grabcut = timed("GrabCut", lambda: refine_mask(rgb, coarse, SeededGrabCut()))
+        masknet = timed("MaskNet", lambda: net.refine(rgb, coarse))
+        union = grabcut | masknet
+        masks = {"SegNet": coarse, "GrabCut": grabcut, "MaskNet": masknet, "union": union}
+        for name in ("GrabCut", "MaskNet", "union"):
+            masks[f"{name} + edges"] = timed("edges", lambda: snap_to_edges(rgb, masks[name]))
+        for name, m in masks.items():
+            ious.setdefault(name, []).append(_iou(m, truth))
+    n = len(ious.get("SegNet", []))
+    lines = [f"set: {test_set_dir}, MaskNet: {net.version}, {n} detections matched to their object", "",
+             "| mask | median IoU | mean IoU | IoU >= 0.9 |", "|---|---|---|---|"]
+    for name, v in ious.items():
+        v = np.asarray(v)
+        lines.append(f"| {name} | {np.median(v):.3f} | {v.mean():.3f} | {100 * np.mean(v >= 0.9):.1f} % |")
+    lines += ["", "| refiner | ms per object p50 |", "|---|---|"]
+    lines += [f"| {name} | {np.median(v):.1f} |" for name, v in ms.items()]
+    return "\n".join(lines)
