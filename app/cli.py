@@ -240,7 +240,9 @@ def cmd_bench(args) -> int:
     elif args.action == "masks":
         from workers.bench.mask_eval import evaluate_masks
 
-        print(evaluate_masks(Path(args.set), args.weights or _settings().mask_refiner_weights, limit=args.limit))
+        s = _settings()
+        print(evaluate_masks(Path(args.set), args.weights or s.mask_refiner_weights, limit=args.limit,
+                             detector_weights=s.detector_weights))
     elif args.action == "identity":
         from workers.bench.identity_eval import evaluate_identity, identity_table
 

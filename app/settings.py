@@ -48,7 +48,7 @@ class Settings(BaseSettings):
                                      "seeded by MaskNet's mask)")
     mask_edge_snap: bool = Field(
         default=True, description="net: each detected mask's outline is moved onto the photo's edges by a guided "
-                                   "filter at full size (~5 ms per object)")
+                                   "filter at full size (~4 ms per object)")
     mask_refiner_weights: Path | None = Field(
         default=None, description="MaskNet weights file (default: the shipped MaskNet checkpoint)")
     pose_weights: Path | None = Field(

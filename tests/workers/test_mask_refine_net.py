@@ -180,3 +180,13 @@ def test_rendered_scenes_carry_segnets_masks_into_training_samples(small_setting
     assert torch.equal(ds[0][1], y)  # reproducible
     with pytest.raises(ValueError):
         RenderedBank(tmp_path)  # no bank there
+    # SegNet's masks are redone when the detector is another one, kept when it is the same
+    from workers.stages.mask_edges import EdgeSnap
+
+    stamp = root / "coarse" / "detector.txt"
+    first = stamp.read_text()
+    build_rendered_bank(Catalog.from_settings(small_settings), root, 6, NetDetector(default_weights()), progress=False)
+    assert stamp.read_text() == first and len(RenderedBank(root)) == len(bank)
+    other = NetDetector(default_weights(), edge_snap=EdgeSnap())
+    build_rendered_bank(Catalog.from_settings(small_settings), root, 6, other, progress=False)
+    assert stamp.read_text() == other.version != first

@@ -36,7 +36,7 @@ def gt_instances(r: dict) -> np.ndarray:
     return (cv2.imread(str(r["mask_path"]), cv2.IMREAD_GRAYSCALE) > 127).astype(np.int32)
 
 
-def _match(preds, objects) -> list[tuple[int, int, float]]:
+def match_detections(preds, objects) -> list[tuple[int, int, float]]:
     """Greedy one-to-one matching by bbox IoU (>= 0.5), highest first: (gt index, pred index, IoU)."""
     pairs = sorted(((box_iou(p.bbox, o["bbox"]), g, k) for g, o in enumerate(objects) for k, p in enumerate(preds)),
                    reverse=True)
@@ -76,7 +76,7 @@ def evaluate_detector(test_set_dir, detector=None, limit: int | None = None, max
         if not r["objects"]:
             n_empty += 1
             fp_empty += len(preds)
-        matched = {g: (k, iou) for g, k, iou in _match(preds, r["objects"])}
+        matched = {g: (k, iou) for g, k, iou in match_detections(preds, r["objects"])}
         for g, o in enumerate(r["objects"]):
             n_gt += 1
             gt_mask = gt == g + 1

@@ -16,22 +16,19 @@ import cv2
 import numpy as np
 
 
-def _iou(a: np.ndarray, b: np.ndarray) -> float:
-    u = np.count_nonzero(a | b)
-    return np.count_nonzero(a & b) / u if u else 0.0
-
-
-def evaluate_masks(test_set_dir, refiner_weights=None, limit: int | None = None, progress: bool = True) -> str:
+def evaluate_masks(test_set_dir, refiner_weights=None, limit: int | None = None, progress: bool = True,
+                   detector_weights=None) -> str:
     from tqdm import tqdm
 
-    from workers.bench.detect_eval import _match, gt_instances
+    from workers.bench.detect_eval import gt_instances, match_detections
     from workers.bench.make import load_test_set
+    from workers.stages.detect import mask_iou
     from workers.stages.detect_net import NetDetector, default_weights
     from workers.stages.mask_edges import snap_to_edges
     from workers.stages.mask_refine import SeededGrabCut, refine_mask
     from workers.stages.mask_refine_net import NetMaskRefiner
 
-    segnet = NetDetector(default_weights())
+    segnet = NetDetector(detector_weights or default_weights())
     net = NetMaskRefiner(refiner_weights)
     ious: dict[str, list[float]] = {}
     ms: dict[str, list[float]] = {}
@@ -46,7 +43,7 @@ def evaluate_masks(test_set_dir, refiner_weights=None, limit: int | None = None,
     for r in tqdm(records, desc="masks", unit="img", disable=not progress):
         rgb = cv2.cvtColor(cv2.imread(str(r["path"])), cv2.COLOR_BGR2RGB)
         preds = segnet.detect(rgb)
-        match = _match(preds, r["objects"])
+        match = match_detections(preds, r["objects"])
         if not match:
             continue
         g, k, _ = match[0]
@@ -58,7 +55,7 @@ def evaluate_masks(test_set_dir, refiner_weights=None, limit: int | None = None,
         for name in ("GrabCut", "MaskNet", "union"):
             masks[f"{name} + edges"] = timed("edges", lambda: snap_to_edges(rgb, masks[name]))
         for name, m in masks.items():
-            ious.setdefault(name, []).append(_iou(m, truth))
+            ious.setdefault(name, []).append(mask_iou(m, truth))
     n = len(ious.get("SegNet", []))
     lines = [f"set: {test_set_dir}, MaskNet: {net.version}, {n} detections matched to their object", "",
              "| mask | median IoU | mean IoU | IoU >= 0.9 |", "|---|---|---|---|"]

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from app.schemas import EstimateOptions, Intrinsics
-from workers.bench.detect_eval import _match
+from workers.bench.detect_eval import match_detections
 from workers.bench.make import load_test_set
 from workers.bench.run import _pct, pose_errors
 
@@ -32,7 +32,7 @@ def evaluate_multi(set_dir: Path, pipeline, limit: int | None = None, max_object
                                   intrinsics=Intrinsics(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2]))
         est = pipeline.estimate_detailed(Path(sample["path"]).read_bytes(), options)
         answers = est.result.objects  # aligned with est.objects (the stages' view of each)
-        matched = {g: k for g, k, _ in _match(answers, sample["objects"])}
+        matched = {g: k for g, k, _ in match_detections(answers, sample["objects"])}
         photos.append({"file": sample["file"], "n_gt": len(sample["objects"]), "n_pred": len(answers),
                        "matched": len(matched), "total_ms": est.result.timings_ms["total"]})
         for g, gt in enumerate(sample["objects"]):

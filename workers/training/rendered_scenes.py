@@ -25,31 +25,33 @@ BANK_SEED = 100  # none of the benchmark sets' seeds
 
 def build_rendered_bank(catalog, out_dir: Path, n: int, detector, seed: int = BANK_SEED, progress: bool = True) -> Path:
     """Render n scenes (skipped when out_dir already holds n of this seed) and write SegNet's
-    coarse mask of each found object. detector: a NetDetector without refinement."""
+    coarse mask of each found object (kept while the detector's version is the same).
+    detector: a NetDetector without refinement."""
     from tqdm import tqdm
 
-    from workers.bench.detect_eval import _match
+    from workers.bench.detect_eval import match_detections
     from workers.bench.make import load_test_set, make_test_set
 
     out_dir = Path(out_dir)
-    manifest = out_dir / "manifest.json"
+    manifest, coarse = out_dir / "manifest.json", out_dir / "coarse"
     done = json.loads(manifest.read_text()) if manifest.is_file() else {}
     if done.get("n") != n or done.get("seed") != seed:
-        shutil.rmtree(out_dir / "coarse", ignore_errors=True)  # another bank's masks
+        shutil.rmtree(coarse, ignore_errors=True)  # another bank's masks
         make_test_set(catalog, out_dir, n, seed, progress=progress)
-    (out_dir / "coarse").mkdir(exist_ok=True)
-    found = 0
+    stamp = coarse / "detector.txt"  # masks of another detector (SegNet retrained) are not this one's
+    if stamp.is_file() and stamp.read_text() != detector.version:
+        shutil.rmtree(coarse)
+    coarse.mkdir(exist_ok=True)
+    stamp.write_text(detector.version)
     for r in tqdm(load_test_set(out_dir), desc="SegNet masks", unit="img", disable=not progress):
-        path = out_dir / "coarse" / Path(r["mask_path"]).name
+        path = coarse / Path(r["mask_path"]).name
         if path.is_file() or not r["objects"]:
-            found += path.is_file()
             continue
         rgb = cv2.cvtColor(cv2.imread(str(r["path"])), cv2.COLOR_BGR2RGB)
         preds = detector.detect(rgb, max_objects=3)
-        match = _match(preds, r["objects"])
+        match = match_detections(preds, r["objects"])
         if match:
             cv2.imwrite(str(path), preds[match[0][1]].mask.astype(np.uint8) * 255)
-            found += 1
     return out_dir
 
 
