@@ -340,6 +340,16 @@ def cmd_train(args) -> int:
         from workers.training.scenes import SceneParams
 
         scene = SceneParams(**parse_overrides(args.scene, SceneParams))
+        if args.rendered_scenes:
+            from dataclasses import replace
+
+            from workers.training.rendered_scenes import render_scenes
+
+            banks = [render_scenes(_catalog(), s.data_dir / "train" / "rendered-scenes", args.rendered_scenes)]
+            if args.rendered_multi:
+                banks.append(render_scenes(_catalog(), s.data_dir / "train" / "rendered-multi", args.rendered_multi,
+                                           multi=True))
+            scene = replace(scene, rendered_dirs=tuple(map(str, banks)), rendered_p=scene.rendered_p or 0.5)
         path = train_detector(_catalog(), out, s.data_dir / "train" / "sprites", params, sprite_params=sprites,
                               scene=scene, net=SegNetConfig(backbone=args.backbone, width=args.width), resume=not args.no_resume,
                               backbone_weights=args.backbone_weights, init_weights=args.init)
@@ -367,12 +377,19 @@ def cmd_train(args) -> int:
                                   resume=not args.no_resume, init_weights=args.init)
     else:
         from workers.nets.posenet import PoseNetConfig
+        from workers.training.pose_crops import PoseCropParams
         from workers.training.train_pose import train_pose
 
         ensure_ready()
         out = Path(args.out) if args.out else s.data_dir / "train" / f"posenet-{args.variant}.safetensors"
+        crop = PoseCropParams()
+        if args.rendered_scenes:
+            from workers.training.rendered_scenes import render_scenes
+
+            bank = render_scenes(_catalog(), s.data_dir / "train" / "rendered-scenes", args.rendered_scenes)
+            crop = PoseCropParams(rendered_dir=str(bank), rendered_p=args.rendered_p)
         path = train_pose(_catalog(), out, s.data_dir / "train" / "sprites", params,
-                          PoseNetConfig(backbone=args.backbone, variant=args.variant), sprite_params=sprites,
+                          PoseNetConfig(backbone=args.backbone, variant=args.variant), crop=crop, sprite_params=sprites,
                           resume=not args.no_resume, backbone_weights=args.backbone_weights,
                           init_weights=args.init)
     from workers.training.plot import plot_losses
@@ -380,6 +397,14 @@ def cmd_train(args) -> int:
     curves = plot_losses(Path(path).with_suffix(".log.jsonl"), Path(path).with_suffix(".loss.png"))
     print(f"weights written to {path}, loss curves to {curves}")
     return 0
+
+
+def _pose_bench_args(sp) -> None:
+    """`eval-pose` and `bench pose` are one command."""
+    sp.add_argument("--set", default="out/bench/default")
+    sp.add_argument("--weights", nargs="*", help="PoseNet weights files, one table row each (default: shipped)")
+    sp.add_argument("--limit", type=int)
+    sp.add_argument("--mirror", action="store_true", help="also each network with the crop's mirror image averaged in")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -441,10 +466,20 @@ def build_parser() -> argparse.ArgumentParser:
     td.add_argument("--width", type=int, default=64, help="decoder channels (SegNetConfig.width)")
     td.add_argument("--scene", nargs="*", default=[], metavar="FIELD=JSON",
                     help="training-scene overrides (workers/training/scenes.py SceneParams), e.g. occluder_p=0.5 near_p=0.6")
+    td.add_argument("--rendered-scenes", type=int, default=0, metavar="N",
+                    help="also learn from N 3D-rendered scenes (rendered once under <data dir>/train/rendered-scenes, "
+                         "shared with pose and mask-refiner; SceneParams.rendered_p of the scenes, 0.5 unless set)")
+    td.add_argument("--rendered-multi", type=int, default=0, metavar="N",
+                    help="... and from N rendered scenes of 2-3 overlapping objects (the multi-object yardstick's "
+                         "generator, under <data dir>/train/rendered-multi)")
     tp = tsub.add_parser("pose", help="PoseNet, the rotation network (progress bar, checkpoints, resume)")
     tp.add_argument("--backbone", default="mobilenet_v3_small",
                     choices=["mobilenet_v3_small", "mobilenet_v3_large", "resnet18", "resnet50"])
     tp.add_argument("--variant", default="proposed", choices=["baseline", "vuf", "vuf_gce", "vuf_full", "proposed"])
+    tp.add_argument("--rendered-scenes", type=int, default=0, metavar="N",
+                    help="also learn from the objects of N 3D-rendered scenes (rendered once under "
+                         "<data dir>/train/rendered-scenes, shared with mask-refiner)")
+    tp.add_argument("--rendered-p", type=float, default=0.5, help="share of crops from the rendered scenes")
     tm = tsub.add_parser("mask-refiner", help="MaskNet, which re-segments each detection from its crop "
                                               "(progress bar, checkpoints, resume)")
     tm.add_argument("--width", type=int, default=16, help="channels of the half-resolution stage (MaskNetConfig.width)")
@@ -473,10 +508,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(func=cmd_train)
 
     ep = sub.add_parser("eval-pose", help="= bench pose: rotation network alone, Table 1 / Table 10 layout")
-    ep.add_argument("--set", default="out/bench/default")
-    ep.add_argument("--weights", nargs="*", help="PoseNet weights files, one table row each (default: shipped)")
-    ep.add_argument("--limit", type=int)
-    ep.add_argument("--mirror", action="store_true", help="also each network with the crop's mirror image averaged in")
+    _pose_bench_args(ep)
     ep.set_defaults(func=cmd_bench, action="pose")
 
     b = sub.add_parser("bench", help="the yardstick")
@@ -504,10 +536,7 @@ def build_parser() -> argparse.ArgumentParser:
     bm.add_argument("--limit", type=int)
     bm.add_argument("--max-objects", type=int, default=3)
     bm.add_argument("--config", nargs="*", default=[], metavar="FIELD=JSON", help="PipelineConfig overrides (workers/config.py)")
-    bp = bsub.add_parser("pose", help="rotation network alone (GT boxes): Acc30 / MedErr per category")
-    bp.add_argument("--set", default="out/bench/default")
-    bp.add_argument("--weights", nargs="*", help="PoseNet weights files, one table row each (default: shipped)")
-    bp.add_argument("--limit", type=int)
+    _pose_bench_args(bsub.add_parser("pose", help="rotation network alone (GT boxes): Acc30 / MedErr per category"))
     bsub.add_parser("gpu", help="rotation network on CUDA: training img/s, latency at batch 1 and 64 (fp16)")
     br = bsub.add_parser("run", help="run estimate on the test set and print the tables")
     br.add_argument("--set", default="out/bench/default")

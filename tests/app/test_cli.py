@@ -77,3 +77,12 @@ def test_train_detector_writes_weights_and_loss_curves(small_settings, tmp_path,
     png = cv2.imread(str(out.with_suffix(".loss.png")))
     assert png is not None and png.shape[0] > 100 and png.std() > 5
     NetDetector(out).detect(np.zeros((96, 128, 3), np.uint8))
+
+
+def test_eval_pose_and_bench_pose_take_the_same_options():
+    from app.cli import build_parser
+
+    p = build_parser()
+    for argv in (["eval-pose"], ["bench", "pose"]):
+        a = p.parse_args(argv + ["--mirror", "--weights", "a.safetensors", "b.safetensors", "--limit", "5"])
+        assert (a.action, a.mirror, a.weights, a.limit) == ("pose", True, ["a.safetensors", "b.safetensors"], 5)

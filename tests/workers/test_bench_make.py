@@ -152,7 +152,10 @@ def test_pose_table_counts_errors_as_the_paper_and_up_to_symmetry(two_sets):
 
         def predict(self, rgb, bbox):
             o = truth[tuple(np.round(bbox, 3))]
-            return SimpleNamespace(angles=((o["azimuth"] + self.turn) % 360, o["elevation"], o["inplane"]))
+            # the turned one also names every object "bottle"
+            probs = {o["category"]: 0.9, "bottle": 0.1} if self.turn == 0 else {"bottle": 1.0}
+            return SimpleNamespace(angles=((o["azimuth"] + self.turn) % 360, o["elevation"], o["inplane"]),
+                                   category_probs=probs)
 
     ids = {o["cad_id"] for o in truth.values()}
     round_one = sorted(ids)[0]
@@ -163,5 +166,8 @@ def test_pose_table_counts_errors_as_the_paper_and_up_to_symmetry(two_sets):
     assert res["exact"]["plain"]["all_samples"] == pytest.approx((1.0, 0.0), abs=1e-6)
     assert res["turned"]["plain"]["all_samples"] == pytest.approx((0.0, 180.0), abs=1e-6)
     assert res["turned"]["symmetric"]["all_samples"][0] == pytest.approx(n_round / len(truth))
+    assert res["exact"]["category_acc"] == 1.0
+    n_bottles = sum(o["category"] == "bottle" for o in truth.values())
+    assert res["turned"]["category_acc"] == pytest.approx(n_bottles / len(truth))
     table = format_pose_table(res)
-    assert "up to the model's symmetry" in table and "| turned |" in table
+    assert "up to the model's symmetry" in table and "| turned |" in table and "exact 100.0 %" in table

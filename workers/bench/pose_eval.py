@@ -3,7 +3,9 @@ Table 10 layout: Acc30 (share of objects whose rotation error is below 30 degree
 (median geodesic error, degrees) per category, "All Classes" (mean over categories) and
 "All Samples" (over objects). Crops come from the ground-truth boxes, so the detector's errors
 are not counted here; latency is per crop (crop + network), batch 1. Errors are reported as the
-paper counts them and, with the models' symmetries, up to each model's symmetry.
+paper counts them and, with the models' symmetries, up to each model's symmetry. The network's
+category head is scored too (share of crops whose most likely category is the object's): the
+pipeline searches the categories it and the detector name, so a wrong one loses the model.
 """
 from __future__ import annotations
 
@@ -34,13 +36,14 @@ def evaluate_pose(test_set_dir: Path, stages: dict, limit: int | None = None,
     """stages: name -> PoseNetStage; symmetries: cad_id -> the model's rotational symmetry (from
     the render cache), to score each rotation also up to it (a bottle's azimuth is undefined: the
     paper's table counts it, a user cannot see it).
-    -> {name: {"plain": summary, "symmetric": summary or None, "latency_ms_p50", "n"}}."""
+    -> {name: {"plain": summary, "symmetric": summary or None, "latency_ms_p50", "n",
+    "category_acc": share of crops the category head names right, or None without one}}."""
     records = [r for r in load_test_set(Path(test_set_dir))[:limit] if r["objects"]]
     results = {}
     for name, stage in stages.items():
         plain: dict[str, list[float]] = {}
         sym: dict[str, list[float]] = {}
-        lat = []
+        lat, named = [], []
         for r in records:
             rgb = cv2.cvtColor(cv2.imread(str(r["path"])), cv2.COLOR_BGR2RGB)
             for o in r["objects"]:
@@ -50,12 +53,16 @@ def evaluate_pose(test_set_dir: Path, stages: dict, limit: int | None = None,
                 R_est = view_rotation(*prior.angles)
                 R_gt = view_rotation(o["azimuth"], o["elevation"], o["inplane"])
                 plain.setdefault(o["category"], []).append(geodesic_deg(R_est, R_gt))
+                probs = getattr(prior, "category_probs", None)
+                if probs:
+                    named.append(max(probs, key=probs.get) == o["category"])
                 if symmetries is not None:
                     s = symmetries.get(o["cad_id"], NO_SYMMETRY)
                     sym.setdefault(o["category"], []).append(symmetric_geodesic_deg(R_est, R_gt, s))
         results[name] = {
             "plain": _summary(plain), "symmetric": _summary(sym) if symmetries is not None else None,
             "latency_ms_p50": float(np.percentile(lat, 50)), "n": int(sum(len(v) for v in plain.values())),
+            "category_acc": float(np.mean(named)) if named else None,
         }
     return results
 
@@ -79,5 +86,8 @@ def format_pose_table(results: dict) -> str:
                 lines.append(f"| {name} | " + " | ".join(cells) + f" | {r['all_classes'][k] * scale:.1f} | "
                              f"{r['all_samples'][k] * scale:.1f} | {r['ms']:.1f} |")
             lines.append("")
+    heads = [f"{name} {r['category_acc'] * 100:.1f} %" for name, r in results.items() if r.get("category_acc") is not None]
+    if heads:
+        lines += ["category head right: " + ", ".join(heads), ""]
     n = next(iter(results.values()))["n"] if results else 0
     return "\n".join(lines) + f"objects: {n}"

@@ -5,6 +5,10 @@ square about the box centre, side = long side * (1 + 2 margin)), with the box ji
 scale and position as a detector's box would be. Labels in the paper's convention: azimuth,
 elevation of the sprite, in-plane = the 2D rotation in the sense of Rz(i) (clockwise on screen).
 Crop i of a run comes from SeedSequence([seed, i]) alone.
+
+A share of the crops (``rendered_p``) may instead come from whole 3D-rendered scenes
+(workers/training/rendered_scenes.py): perspective, the panorama's light, contact shadows and
+occluders as photos have them, cut about the object's visible box with the same jitter.
 """
 from __future__ import annotations
 
@@ -27,6 +31,32 @@ class PoseCropParams:
     box_scale_jitter: float = 0.12  # detector boxes are this much too large or small
     box_shift_jitter: float = 0.06  # ... and off by this fraction of their size
     occluder_p: float = 0.2
+    # P(a crop is one of a 3D-rendered scene's objects, RenderedObjects of rendered_dir) instead
+    # of a sprite's
+    rendered_p: float = 0.0
+    rendered_dir: str = ""
+
+
+def _jittered_crop(img: np.ndarray, bbox, rng: np.random.Generator, p: PoseCropParams) -> np.ndarray:
+    """The pipeline's crop of img about bbox (x0, y0, x1, y1) jittered as a detector's box is, then
+    photometric jitter -> (S, S, 3) uint8."""
+    bx0, by0, bx1, by1 = bbox
+    sc = 1 + rng.uniform(-p.box_scale_jitter, p.box_scale_jitter)
+    cx = (bx0 + bx1) / 2 + rng.uniform(-p.box_shift_jitter, p.box_shift_jitter) * (bx1 - bx0)
+    cy = (by0 + by1) / 2 + rng.uniform(-p.box_shift_jitter, p.box_shift_jitter) * (by1 - by0)
+    hw_, hh = (bx1 - bx0) * sc / 2, (by1 - by0) * sc / 2
+    M = bbox_crop_affine((cx - hw_, cy - hh, cx + hw_, cy + hh), p.size, BBOX_MARGIN)
+    crop = warp(img.astype(np.float32), M, p.size)
+    return np.clip(_jitter(crop, rng, {}), 0, 255).astype(np.uint8)
+
+
+def make_rendered_pose_crop(objects, categories: list[str], rng: np.random.Generator,
+                            p: PoseCropParams = PoseCropParams()):
+    """objects: RenderedObjects. -> (crop, label dict as make_pose_crop's)."""
+    rgb, o = objects[int(rng.integers(len(objects)))]
+    label = {"azimuth": float(o["azimuth"]), "elevation": float(o["elevation"]), "inplane": float(o["inplane"]),
+             "category": categories.index(o["category"]), "cad_id": o["cad_id"]}
+    return _jittered_crop(rgb, o["bbox"], rng, p), label
 
 
 def make_pose_crop(sprites: list[SpriteSet], categories: list[str], bank: BackgroundBank, rng: np.random.Generator,
@@ -50,13 +80,7 @@ def make_pose_crop(sprites: list[SpriteSet], categories: list[str], bank: Backgr
         r = rng.uniform(0.1, 0.3) * max(bx1 - bx0, by1 - by0)
         c = (int(rng.uniform(bx0, bx1)), int(rng.uniform(by0, by1)))
         cv2.circle(bg, c, int(r), tuple(float(v) for v in rng.uniform(20, 235, 3)), -1)
-    sc = 1 + rng.uniform(-p.box_scale_jitter, p.box_scale_jitter)
-    cx = (bx0 + bx1) / 2 + rng.uniform(-p.box_shift_jitter, p.box_shift_jitter) * (bx1 - bx0)
-    cy = (by0 + by1) / 2 + rng.uniform(-p.box_shift_jitter, p.box_shift_jitter) * (by1 - by0)
-    hw_, hh = (bx1 - bx0) * sc / 2, (by1 - by0) * sc / 2
-    M = bbox_crop_affine((cx - hw_, cy - hh, cx + hw_, cy + hh), p.size, BBOX_MARGIN)
-    crop = warp(bg, M, p.size)
-    crop = np.clip(_jitter(crop, rng, {}), 0, 255).astype(np.uint8)
+    crop = _jittered_crop(bg, (bx0, by0, bx1, by1), rng, p)
     label = {"azimuth": float(s.azimuth[j]), "elevation": float(s.elevation[j]), "inplane": inplane,
              "category": categories.index(s.category), "cad_id": s.cad_id}
     return crop, label

@@ -38,6 +38,10 @@ class SceneParams:
     truncate_p: float = 0.15  # an object may reach past the image border ...
     truncate_slack: float = 0.3  # ... by up to this fraction of its size
     near_p: float = 0.0  # a later object is placed next to an earlier one (boxes overlapping, as in make_multi)
+    # P(a scene is one of the 3D-rendered banks', workers/training/rendered_scenes.py, resized to
+    # width x height) instead of a sprite composite; rendered_dirs hold the banks
+    rendered_p: float = 0.0
+    rendered_dirs: tuple[str, ...] = ()
 
 
 class BackgroundBank:

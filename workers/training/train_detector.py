@@ -1,4 +1,5 @@
-"""`cadpose train detector`: SegNet on synthetic scenes (catalog sprites over the panoramas)."""
+"""`cadpose train detector`: SegNet on synthetic scenes (catalog sprites over the panoramas) and,
+where SceneParams.rendered_p says, on 3D-rendered scenes (workers/training/rendered_scenes.py)."""
 from __future__ import annotations
 
 from dataclasses import asdict
@@ -8,6 +9,7 @@ import torch
 
 from workers.nets.segnet import SegNet, SegNetConfig, load_backbone, segnet_loss
 from workers.nets.segnet_codec import encode
+from workers.training.rendered_scenes import RenderedScenes
 from workers.training.loop import SeededSpriteDataset, TrainParams, sprite_run, train, warm_start
 from workers.training.scenes import SceneParams, make_scene
 from workers.training.sprites import SpriteParams
@@ -16,8 +18,17 @@ from workers.training.sprites import SpriteParams
 class SceneDataset(SeededSpriteDataset):
     """Scene i -> (image (3, H, W) float 0..255, SegNet targets); params: SceneParams."""
 
+    _rendered = None
+
     def sample(self, rng, bank):
-        image, inst, sem, _ = make_scene(self.sprites, self.categories, bank, rng, self.params)
+        p = self.params
+        if p.rendered_p > 0 and rng.random() < p.rendered_p:  # no draw without them: older runs reproduce
+            if self._rendered is None:
+                self._rendered = RenderedScenes(p.rendered_dirs)
+            k = int(rng.integers(len(self._rendered)))
+            image, inst, sem = self._rendered.sample(k, self.categories, rng, p.width, p.height, p.min_visible)
+        else:
+            image, inst, sem, _ = make_scene(self.sprites, self.categories, bank, rng, p)
         t = encode(inst, sem)
         return torch.from_numpy(image).permute(2, 0, 1).float(), {k: torch.from_numpy(v) for k, v in t.items()}
 

@@ -1,4 +1,5 @@
-"""`cadpose train pose`: the rotation network (PoseNet) on crops of catalog sprites."""
+"""`cadpose train pose`: the rotation network (PoseNet) on crops of catalog sprites and, where
+PoseCropParams.rendered_p says, of 3D-rendered scenes."""
 from __future__ import annotations
 
 from dataclasses import asdict
@@ -9,7 +10,8 @@ import torch
 from workers.nets.pose_losses import PoseLossWeights, pose_loss
 from workers.nets.posenet import PoseNet, PoseNetConfig, load_backbone
 from workers.training.loop import SeededSpriteDataset, TrainParams, sprite_run, train, warm_start
-from workers.training.pose_crops import PoseCropParams, make_pose_crop
+from workers.training.pose_crops import PoseCropParams, make_pose_crop, make_rendered_pose_crop
+from workers.training.rendered_scenes import RenderedObjects
 from workers.training.sprites import SpriteParams
 
 
@@ -18,9 +20,16 @@ class PoseCropDataset(SeededSpriteDataset):
     params: PoseCropParams."""
 
     bank_key = 10**9 + 1  # a background bank of its own (the shipped checkpoint was trained with it)
+    _rendered = None
 
     def sample(self, rng, bank):
-        img, lab = make_pose_crop(self.sprites, self.categories, bank, rng, self.params)
+        p = self.params
+        if p.rendered_p > 0 and rng.random() < p.rendered_p:  # no draw without them: older runs reproduce
+            if self._rendered is None:
+                self._rendered = RenderedObjects(Path(p.rendered_dir))
+            img, lab = make_rendered_pose_crop(self._rendered, self.categories, rng, p)
+        else:
+            img, lab = make_pose_crop(self.sprites, self.categories, bank, rng, p)
         target = {k: torch.tensor(lab[k], dtype=torch.float32) for k in ("azimuth", "elevation", "inplane")}
         target["category"] = torch.tensor(lab["category"], dtype=torch.long)
         return torch.from_numpy(img).permute(2, 0, 1).float(), target
