@@ -53,9 +53,8 @@ def evaluate_pose(test_set_dir: Path, stages: dict, limit: int | None = None,
                 R_est = view_rotation(*prior.angles)
                 R_gt = view_rotation(o["azimuth"], o["elevation"], o["inplane"])
                 plain.setdefault(o["category"], []).append(geodesic_deg(R_est, R_gt))
-                probs = getattr(prior, "category_probs", None)
-                if probs:
-                    named.append(max(probs, key=probs.get) == o["category"])
+                if prior.category_probs:  # None: a network without a category head
+                    named.append(max(prior.category_probs, key=prior.category_probs.get) == o["category"])
                 if symmetries is not None:
                     s = symmetries.get(o["cad_id"], NO_SYMMETRY)
                     sym.setdefault(o["category"], []).append(symmetric_geodesic_deg(R_est, R_gt, s))

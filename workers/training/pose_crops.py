@@ -46,7 +46,7 @@ def _jittered_crop(img: np.ndarray, bbox, rng: np.random.Generator, p: PoseCropP
     cy = (by0 + by1) / 2 + rng.uniform(-p.box_shift_jitter, p.box_shift_jitter) * (by1 - by0)
     hw_, hh = (bx1 - bx0) * sc / 2, (by1 - by0) * sc / 2
     M = bbox_crop_affine((cx - hw_, cy - hh, cx + hw_, cy + hh), p.size, BBOX_MARGIN)
-    crop = warp(img.astype(np.float32), M, p.size)
+    crop = warp(img, M, p.size).astype(np.float32, copy=False)  # the crop, not the whole photo, as float
     return np.clip(_jitter(crop, rng, {}), 0, 255).astype(np.uint8)
 
 

@@ -90,15 +90,19 @@ class RenderedBank:
         return rgb, coarse, exact
 
 
+def _records(roots) -> list[dict]:
+    """The gt.jsonl records of every bank in roots that holds one (load_test_set)."""
+    from workers.bench.make import load_test_set
+
+    return [r for root in map(Path, roots) if (root / "gt.jsonl").is_file() for r in load_test_set(root)]
+
+
 class RenderedObjects:
     """Every ground-truth object of the bank's scenes: sample k -> (rgb, object record of
     workers/bench/make.py: bbox, azimuth / elevation / inplane in the paper's convention, category)."""
 
     def __init__(self, root: Path):
-        from workers.bench.make import load_test_set
-
-        has = (Path(root) / "gt.jsonl").is_file()
-        self.items = [(r["path"], o) for r in (load_test_set(Path(root)) if has else []) for o in r["objects"]]
+        self.items = [(r["path"], o) for r in _records([root]) for o in r["objects"]]
         if not self.items:
             raise ValueError(f"{root} holds no rendered objects (cadpose train pose --rendered-scenes N renders them)")
 
@@ -117,9 +121,7 @@ class RenderedScenes:
     banks of render_scenes, single-object or multi-object (whose instances/ say whose pixel is whose)."""
 
     def __init__(self, roots):
-        from workers.bench.make import load_test_set
-
-        self.records = [r for root in map(Path, roots) if (root / "gt.jsonl").is_file() for r in load_test_set(root)]
+        self.records = _records(roots)
         if not self.records:
             raise ValueError(f"{', '.join(map(str, roots))}: no rendered scenes (cadpose train detector --rendered-scenes N "
                              "renders them)")
@@ -127,21 +129,14 @@ class RenderedScenes:
     def __len__(self) -> int:
         return len(self.records)
 
-    @staticmethod
-    def _instances(r) -> np.ndarray:
-        """(H, W) uint8: k on the k-th object's visible pixels (1-based), 0 elsewhere."""
-        path = Path(r["mask_path"]).parent.parent / "instances" / Path(r["mask_path"]).name
-        if path.is_file():
-            return cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-        return (cv2.imread(str(r["mask_path"]), cv2.IMREAD_GRAYSCALE) > 127).astype(np.uint8)
-
     def sample(self, k: int, categories: list[str], rng: np.random.Generator, width: int, height: int,
                min_visible: float = 0.3, max_zoom: float = 1.4):
+        from workers.bench.detect_eval import gt_instances
         from workers.training.scenes import IGNORE
 
         r = self.records[k]
         rgb = cv2.cvtColor(cv2.imread(str(r["path"])), cv2.COLOR_BGR2RGB)
-        ids = self._instances(r)
+        ids = gt_instances(r).astype(np.uint8)  # k on the k-th object's pixels; <= 3 objects a scene
         h, w = ids.shape
         s = max(width / w, height / h) * float(rng.uniform(1.0, max_zoom))
         sw, sh = max(width, round(w * s)), max(height, round(h * s))
