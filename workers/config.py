@@ -10,6 +10,8 @@ import json
 class PipelineConfig:
     # detect
     detect_candidates: int = 3  # proposals verified against the catalog's silhouettes (no client bbox)
+    contest_extra: int = 1  # verified proposals beyond max_objects also retrieved and fitted; the best scores win (measured)
+    contest_ratio: float = 0.7  # ... those whose verification score is at least this share of the first's
     detector_category_min: float = 0.2  # search a category the detector gives at least this probability
     fallback_detector: bool = False  # when no detection is verified, try the classical detector's proposals
     # pose (rotation search over cached silhouettes)

@@ -178,13 +178,18 @@ class Pipeline:
         found: list[ObjectEstimate] = []
         if verified:
             stage(JobStage.retrieve)
-        for inst, hyps, pred, also in verified[: options.max_objects]:
-            est = self._complete_object(img, inst, hyps, pred, also, options, K_known, timings, stage)
+        contenders = self._contenders(verified, options.max_objects)
+        K_photo = K_known
+        for k, (inst, hyps, pred, also) in enumerate(contenders):
+            # a contender is fitted on its own: the focal length of an object it may replace is no evidence
+            est = self._complete_object(img, inst, hyps, pred, also, options,
+                                        K_known if k < options.max_objects else K_photo, timings, stage)
             if est is not None:
                 found.append(est)
                 if K_known is None:  # later objects share the first object's focal length
                     K_known = est.fit.K
         found.sort(key=lambda o: -o.best.score(options.scorer))
+        found = found[: options.max_objects]
 
         if found:
             K = found[0].fit.K
@@ -228,8 +233,22 @@ class Pipeline:
             if hyps and hyps[0].iou >= cfg.min_silhouette_iou:
                 verified.append((inst, hyps, pred, also))  # even an unsure network's rotation is a start (measured)
         # silhouette agreement alone favours boxy background regions; weigh in the objectness
-        verified.sort(key=lambda v: -v[1][0].iou * v[0].score)
+        verified.sort(key=lambda v: -_verification_score(v))
         return verified
+
+    def _contenders(self, verified: list, max_objects: int) -> list:
+        """The verified proposals that get retrieved and fitted: the first max_objects, plus up to
+        config.contest_extra more whose verification score (silhouette IoU x objectness) is at
+        least config.contest_ratio of the first's. Verification alone ranks a flat occluder that
+        looks like a chair's silhouette above the object behind it; the fused score, which also
+        weighs features, appearance and identity, tells them apart (docs/BENCHMARKS.md)."""
+        cfg = self.config
+        chosen = verified[:max_objects]
+        if cfg.contest_extra > 0 and len(verified) > max_objects:
+            lead = _verification_score(verified[0])
+            chosen += [v for v in verified[max_objects: max_objects + cfg.contest_extra]
+                       if _verification_score(v) >= cfg.contest_ratio * lead]
+        return chosen
 
     def _fallback_detector(self):
         if self._fallback is None:
@@ -422,6 +441,11 @@ class Pipeline:
             score=o.best.score(options.scorer), confidence=o.confidence,
             silhouette_iou=o.silhouette_iou, alternatives=alternatives, symmetry_order=o.model.symmetry.order,
         )
+
+
+def _verification_score(v) -> float:
+    """A verified proposal's (instance, hypotheses, ...) rank: its best silhouette IoU x objectness."""
+    return v[1][0].iou * v[0].score
 
 
 def _ms(t0: float) -> float:

@@ -1,5 +1,6 @@
 """estimate() end to end: the round trip on a real render, and bad input -> SPEC error codes."""
 import io
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -231,3 +232,53 @@ def test_identity_category_searched_when_the_detector_names_another(small_pipeli
     assert _round_trip(off, names, name, 215, 12, -5, 4)[0] == "none"
     on = Pipeline(settings=small_settings, detector=detector, config=replace(base, identity_category_min=0.5))
     assert _round_trip(on, names, name, 215, 12, -5, 4)[0] in ("model", "pose")
+
+
+def test_contenders_are_the_first_objects_and_close_runners_up():
+    """config.contest_extra: proposals after the first max_objects also get retrieved when their
+    verification score (silhouette IoU x objectness) is within contest_ratio of the first's."""
+    from types import SimpleNamespace
+
+    from workers.config import DEFAULT_CONFIG
+    from workers.pipeline import Pipeline
+
+    def proposal(score, iou):
+        return (SimpleNamespace(score=score), [SimpleNamespace(iou=iou)], None, [])
+
+    verified = [proposal(0.8, 0.9), proposal(0.7, 0.8), proposal(0.5, 0.5), proposal(0.6, 0.5)]  # 0.72 .56 .25 .30
+    def contenders(max_objects, **cfg):
+        fake = SimpleNamespace(config=replace(DEFAULT_CONFIG, **cfg))
+        return [verified.index(v) for v in Pipeline._contenders(fake, verified, max_objects)]
+
+    assert contenders(1, contest_extra=0) == [0]  # off
+    assert contenders(1, contest_extra=1, contest_ratio=0.6) == [0, 1]  # 0.56 >= 0.6 x 0.72
+    assert contenders(1, contest_extra=1, contest_ratio=0.8) == [0]  # 0.56 < 0.576
+    assert contenders(1, contest_extra=3, contest_ratio=0.4) == [0, 1, 3]  # 0.25 < 0.288 <= 0.30
+    assert contenders(2, contest_extra=1, contest_ratio=0.1) == [0, 1, 2]
+    assert contenders(4, contest_extra=2, contest_ratio=0.1) == [0, 1, 2, 3]  # nothing left to contest
+
+
+def test_contest_returns_max_objects_best_scored(small_pipeline):
+    """On photos of 2-3 objects asked for one, a runner-up contests the first proposal: still one
+    object comes back, scored at least as well as the first proposal's alone (it is completed the
+    same way), and on some photo a runner-up wins."""
+    from workers.bench.make import sample_models
+    from workers.bench.make_multi import make_multi_sample
+    from workers.pipeline import Pipeline
+
+    def with_contest(extra):
+        return Pipeline(small_pipeline.settings, replace(small_pipeline.config, contest_extra=extra, contest_ratio=0.0),
+                        catalog=small_pipeline.catalog, cache=small_pipeline.cache, detector=small_pipeline.detector)
+
+    first_only, contest = with_contest(0), with_contest(2)
+    models = sample_models(small_pipeline.catalog)
+    changed = 0
+    for index in (7, 8):  # with SegNet v4, the runner-up wins on the second (and on 1 of 40 photos)
+        jpg, _, _, rec = make_multi_sample(models, seed=11, index=index)
+        K = np.asarray(rec["K"])
+        options = EstimateOptions(max_objects=1, intrinsics=Intrinsics(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2]))
+        plain, res = first_only.estimate(jpg, options), contest.estimate(jpg, options)
+        assert len(plain.objects) == len(res.objects) == 1
+        assert res.objects[0].score >= plain.objects[0].score - 1e-9
+        changed += res.objects[0].bbox != plain.objects[0].bbox
+    assert changed >= 1

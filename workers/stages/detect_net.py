@@ -37,7 +37,7 @@ from workers.stages.mask_edges import EdgeSnap, snap_to_edges
 from workers.stages.mask_refine import SeededGrabCut, refine_mask
 
 def default_weights() -> Path:
-    return SHIPPED_DIR / "segnet-v3.safetensors"
+    return SHIPPED_DIR / "segnet-v4.safetensors"
 
 
 class NetDetector:
