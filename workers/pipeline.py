@@ -178,7 +178,7 @@ class Pipeline:
         found: list[ObjectEstimate] = []
         if verified:
             stage(JobStage.retrieve)
-        contenders = self._contenders(verified, options.max_objects)
+        contenders = contest(verified, options.max_objects, self.config)
         K_photo = K_known
         for k, (inst, hyps, pred, also) in enumerate(contenders):
             # a contender is fitted on its own: the focal length of an object it may replace is no evidence
@@ -235,20 +235,6 @@ class Pipeline:
         # silhouette agreement alone favours boxy background regions; weigh in the objectness
         verified.sort(key=lambda v: -_verification_score(v))
         return verified
-
-    def _contenders(self, verified: list, max_objects: int) -> list:
-        """The verified proposals that get retrieved and fitted: the first max_objects, plus up to
-        config.contest_extra more whose verification score (silhouette IoU x objectness) is at
-        least config.contest_ratio of the first's. Verification alone ranks a flat occluder that
-        looks like a chair's silhouette above the object behind it; the fused score, which also
-        weighs features, appearance and identity, tells them apart (docs/BENCHMARKS.md)."""
-        cfg = self.config
-        chosen = verified[:max_objects]
-        if cfg.contest_extra > 0 and len(verified) > max_objects:
-            lead = _verification_score(verified[0])
-            chosen += [v for v in verified[max_objects: max_objects + cfg.contest_extra]
-                       if _verification_score(v) >= cfg.contest_ratio * lead]
-        return chosen
 
     def _fallback_detector(self):
         if self._fallback is None:
@@ -446,6 +432,20 @@ class Pipeline:
 def _verification_score(v) -> float:
     """A verified proposal's (instance, hypotheses, ...) rank: its best silhouette IoU x objectness."""
     return v[1][0].iou * v[0].score
+
+
+def contest(verified: list, max_objects: int, cfg: PipelineConfig) -> list:
+    """The verified proposals (best first) that get retrieved and fitted: the first max_objects,
+    plus up to cfg.contest_extra more whose verification score is at least cfg.contest_ratio of
+    the first's; the estimate keeps the max_objects best scored. Verification alone ranks a flat
+    occluder shaped like a chair above the object behind it; the fused score, which also weighs
+    features, appearance and identity, tells them apart (docs/BENCHMARKS.md)."""
+    chosen = verified[:max_objects]
+    if cfg.contest_extra > 0 and len(verified) > max_objects:
+        lead = _verification_score(verified[0])
+        chosen += [v for v in verified[max_objects: max_objects + cfg.contest_extra]
+                   if _verification_score(v) >= cfg.contest_ratio * lead]
+    return chosen
 
 
 def _ms(t0: float) -> float:

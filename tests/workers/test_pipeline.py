@@ -240,15 +240,15 @@ def test_contenders_are_the_first_objects_and_close_runners_up():
     from types import SimpleNamespace
 
     from workers.config import DEFAULT_CONFIG
-    from workers.pipeline import Pipeline
+    from workers.pipeline import contest
 
     def proposal(score, iou):
         return (SimpleNamespace(score=score), [SimpleNamespace(iou=iou)], None, [])
 
     verified = [proposal(0.8, 0.9), proposal(0.7, 0.8), proposal(0.5, 0.5), proposal(0.6, 0.5)]  # 0.72 .56 .25 .30
+
     def contenders(max_objects, **cfg):
-        fake = SimpleNamespace(config=replace(DEFAULT_CONFIG, **cfg))
-        return [verified.index(v) for v in Pipeline._contenders(fake, verified, max_objects)]
+        return [verified.index(v) for v in contest(verified, max_objects, replace(DEFAULT_CONFIG, **cfg))]
 
     assert contenders(1, contest_extra=0) == [0]  # off
     assert contenders(1, contest_extra=1, contest_ratio=0.6) == [0, 1]  # 0.56 >= 0.6 x 0.72
