@@ -284,7 +284,7 @@ def cmd_bench(args) -> int:
         ensure_ready()
         print(run_bench(Path(args.set), limit=args.limit, overlays=args.overlays, hints=args.hints,
                         feature_kind=args.features, detector=args.detector, prior=not args.no_prior,
-                        overrides=parse_overrides(args.config)))
+                        overrides=parse_overrides(args.config), records_path=args.records and Path(args.records)))
     elif args.action == "fit-scorer":
         from workers.bench.fit_scorer import run_fit_scorer
 
@@ -550,6 +550,7 @@ def build_parser() -> argparse.ArgumentParser:
     br.add_argument("--no-prior", action="store_true", help="full rotation search even with the rotation network")
     br.add_argument("--config", nargs="*", default=[], metavar="FIELD=JSON",
                     help="PipelineConfig overrides for ablations, e.g. refine=false rerank_top=2")
+    br.add_argument("--records", metavar="FILE", help="also write each photo's record as JSON lines (compare runs)")
     bfs = bsub.add_parser("fit-scorer", help="fit the fused scorer's weights on tuning sets (render them with --seed 1, 2)")
     bfs.add_argument("--set", nargs="+", default=["out/bench/tune", "out/bench/tune2"], help="tuning sets, pooled")
     bfs.add_argument("--limit", type=int)

@@ -19,6 +19,7 @@ from cad_store.symmetry import NO_SYMMETRY, add_s, symmetric_geodesic_deg
 from workers.bench.make import load_test_set
 from workers.overlay import write_overlay
 from workers.pipeline import Pipeline
+from workers.stages.detect import box_iou
 
 
 _POINTS: dict[str, np.ndarray] = {}
@@ -105,6 +106,7 @@ def evaluate(set_dir: Path, pipeline: Pipeline | None = None, limit: int | None 
                 cad_ok=o.best.cad_id == gt["cad_id"],
                 rank={s.value: _rank(o.rankings.get(s, []), gt["cad_id"]) for s in Scorer},
                 confidence=est.result.objects[0].confidence,
+                box_iou=box_iou(est.result.objects[0].bbox, gt["bbox"]),
                 mask_iou=pipeline.rendered_iou(o.model.cad_id, T_est, o.fit.K, gt_mask,
                                                (gt_mask.shape[1], gt_mask.shape[0]), max_side=480),
                 **pose_errors(pipeline, gt, T_est),
@@ -115,6 +117,16 @@ def evaluate(set_dir: Path, pipeline: Pipeline | None = None, limit: int | None 
     return {"records": records, "seconds": time.perf_counter() - t0}
 
 
+def write_records(records: list[dict], path: Path) -> None:
+    """One JSON object per photo (numpy numbers as plain ones)."""
+    import json
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w") as f:
+        for r in records:
+            f.write(json.dumps(r, default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v)) + "\n")
+
+
 def _pct(x: float) -> str:
     return f"{100 * x:.1f} %"
 
@@ -123,10 +135,13 @@ def tables(records: list[dict]) -> str:
     pos = [r for r in records if r["gt"] is not None]
     neg = [r for r in records if r["gt"] is None]
     det = [r for r in pos if "rot_err" in r]
+    on_object = sum(r["box_iou"] >= 0.5 for r in det)
     lines = [f"images: {len(records)} ({len(pos)} with an object, {len(neg)} without)", ""]
     lines += [
         f"- object found: {len(det)}/{len(pos)} ({_pct(len(det) / max(1, len(pos)))}); "
         f"false objects on empty images: {sum(r['n_pred'] > 0 for r in neg)}/{len(neg)}",
+        f"- answer on the object (its box IoU >= 0.5 with the true box): {on_object}/{len(pos)} "
+        f"({_pct(on_object / max(1, len(pos)))})",
         f"- category correct: {sum(r['category_ok'] for r in det)}/{len(pos)} "
         f"({_pct(sum(r['category_ok'] for r in det) / max(1, len(pos)))})",
         "",
@@ -190,10 +205,11 @@ def tables(records: list[dict]) -> str:
 
 def run_bench(set_dir: Path, limit: int | None = None, overlays: int = 8, hints: str = "none",
               feature_kind: str | None = None, detector: str | None = None, prior: bool = True,
-              overrides: dict | None = None) -> str:
+              overrides: dict | None = None, records_path: Path | None = None) -> str:
     """feature_kind: run with the render cache of another local feature (built first if missing);
     detector: net / maskrcnn / classical instead of CADPOSE_DETECTOR; prior=False: full rotation
-    search even when the rotation network is there."""
+    search even when the rotation network is there; records_path: also write each photo's record
+    there (JSON lines: ranks, category, box IoU, errors, timings), to compare two runs photo by photo."""
     from dataclasses import replace
 
     from app.settings import get_settings
@@ -214,6 +230,8 @@ def run_bench(set_dir: Path, limit: int | None = None, overlays: int = 8, hints:
     config = replace(DEFAULT_CONFIG, pose_prior=prior, **(overrides or {}))
     pipeline = Pipeline(settings=s, cache=cache, config=config)
     out = evaluate(Path(set_dir), pipeline=pipeline, limit=limit, overlays=overlays, hints=hints)
+    if records_path is not None:
+        write_records(out["records"], Path(records_path))
     head = (f"hints: {hints}, detector: {pipeline.detector.version}, rotation: {pipeline.model_versions()['pose']}"
             + (f", features: {feature_kind}" if feature_kind else "")
             + (f", config: {overrides}" if overrides else ""))
