@@ -13,6 +13,9 @@ class PipelineConfig:
     contest_extra: int = 1  # verified proposals beyond max_objects also retrieved and fitted; the best scores win (measured)
     contest_ratio: float = 0.7  # ... those whose verification score is at least this share of the first's
     detector_category_min: float = 0.2  # search a category the detector gives at least this probability
+    fragment_gap: float = 0.01  # >= 0: touching proposals (within this x the long side) also verified united (< 0: off) ...
+    fragment_margin: float = 0.0  # ... asked for several objects, kept where its silhouette IoU beats both parts' by this
+    duplicate_overlap: float = 0.8  # an answer sharing more than this share of its (or the other's) pixels with a better one is dropped
     fallback_detector: bool = False  # when no detection is verified, try the classical detector's proposals
     # pose (rotation search over cached silhouettes)
     coarse_inplane_step: float = 15.0  # degrees; query silhouettes rotated over the full circle

@@ -24,6 +24,7 @@ from workers.stages.assemble import assemble_object, round_matrix
 from workers.stages.decode import DecodedImage, decode_image
 from workers.stages.detect import Detector, Instance, make_detector, mask_iou
 from workers.stages.fit import FitResult
+from workers.stages.fragments import touching_pairs, united
 from workers.stages.place import Placement, Placer, facing, to_original, virtual_rotation
 from workers.stages.pose import RotationHypothesis, estimate_rotation
 from workers.stages.rerank import APPEARANCE, logit, probability, rerank
@@ -165,6 +166,8 @@ class Pipeline:
         stage(JobStage.pose)
         t = time.perf_counter()
         verified = self._verify(img, instances, categories, options)
+        if hint is None:  # an object cut in two gets a chance as one (workers/stages/fragments.py)
+            verified = self._with_unions(img, instances, verified, categories, options, n)
         timings["pose"] += _ms(t)
         if not verified and hint is None and self.config.fallback_detector:
             # the network saw nothing the catalog recognises: the classical proposals get a chance
@@ -189,7 +192,7 @@ class Pipeline:
                 if K_known is None:  # later objects share the first object's focal length
                     K_known = est.fit.K
         found.sort(key=lambda o: -o.best.score(options.scorer))
-        found = found[: options.max_objects]
+        found = distinct(found, self.config.duplicate_overlap)[: options.max_objects]
 
         if found:
             K = found[0].fit.K
@@ -235,6 +238,24 @@ class Pipeline:
         # silhouette agreement alone favours boxy background regions; weigh in the objectness
         verified.sort(key=lambda v: -_verification_score(v))
         return verified
+
+    def _with_unions(self, img, instances: list[Instance], verified: list, categories, options, n: int) -> list:
+        """verified plus the union of each pair of touching proposals. Asked for one object, every
+        verified union competes (the fused score decides, measured); asked for several, a union
+        must beat both parts' best silhouette IoU by config.fragment_margin (a part that failed
+        verification counts 0), or two neighbours, each a whole model, would answer as one."""
+        cfg = self.config
+        pairs = touching_pairs(instances, cfg.fragment_gap, n)
+        if not pairs:
+            return verified
+        part_iou = {id(v[0].mask): v[1][0].iou for v in verified}  # verification keeps each mask object
+        unions = []
+        for i, j in pairs:
+            for v in self._verify(img, [united(instances[i], instances[j])], categories, options):
+                parts = max(part_iou.get(id(instances[i].mask), 0.0), part_iou.get(id(instances[j].mask), 0.0))
+                if options.max_objects == 1 or v[1][0].iou >= parts + cfg.fragment_margin:
+                    unions.append(v)
+        return sorted(verified + unions, key=lambda v: -_verification_score(v))
 
     def _fallback_detector(self):
         if self._fallback is None:
@@ -446,6 +467,20 @@ def contest(verified: list, max_objects: int, cfg: PipelineConfig) -> list:
         chosen += [v for v in verified[max_objects: max_objects + cfg.contest_extra]
                    if _verification_score(v) >= cfg.contest_ratio * lead]
     return chosen
+
+
+def distinct(found: list, overlap: float = 0.8) -> list:
+    """The objects (best first) that are not mostly another's pixels (sharing more than `overlap`
+    of the smaller mask with a better one): a proposal and the union holding it
+    (workers/stages/fragments.py), or two contenders on one object, answer once. Occluded
+    neighbours share less (their refined masks may grow into each other a little)."""
+    kept = []
+    for o in found:
+        m = o.instance.mask
+        n = np.count_nonzero(m)
+        if all(np.count_nonzero(m & k.instance.mask) <= overlap * min(n, np.count_nonzero(k.instance.mask)) for k in kept):
+            kept.append(o)
+    return kept
 
 
 def _ms(t0: float) -> float:

@@ -282,3 +282,64 @@ def test_contest_returns_max_objects_best_scored(small_pipeline):
         assert res.objects[0].score >= plain.objects[0].score - 1e-9
         changed += res.objects[0].bbox != plain.objects[0].bbox
     assert changed >= 1
+
+
+class _Fragmented:
+    """A detector that cuts the object in two: the top and bottom halves of the true mask (as
+    SegNet does to some chairs), the top one scored higher; with slab=True, the whole mask and
+    a touching slab below it instead (a neighbouring blob)."""
+
+    def __init__(self, mask: np.ndarray, categories, slab: bool = False):
+        self.mask, self.categories, self.version, self.slab = mask, list(categories), "fragmented", slab
+
+    def detect(self, rgb, max_objects=1, hint_bbox=None):
+        from cad_store.views import mask_bbox
+        from workers.stages.detect import Instance
+
+        ys, xs = np.nonzero(self.mask.any(1))[0], np.nonzero(self.mask.any(0))[0]
+        cut = (ys[0] + ys[-1]) // 2
+        top, bottom = self.mask.copy(), self.mask.copy()
+        top[cut:], bottom[:cut] = False, False
+        if self.slab:
+            top, bottom = self.mask, np.zeros_like(self.mask)
+            bottom[ys[-1] + 1:ys[-1] + 1 + (ys[-1] - ys[0]) // 3, max(0, xs[0] - 40):xs[-1] + 40] = True
+        probs = {c: float(c == "chair") for c in self.categories}
+        return [Instance(mask_bbox(m), m, s, "chair", probs) for m, s in ((top, 0.9), (bottom, 0.8))][:max_objects]
+
+
+def test_touching_fragments_are_verified_united(small_pipeline, small_settings, names):
+    """config.fragment_gap: an object the detector cut in two comes back whole, because the two
+    touching proposals' union looks more like a catalog model than either half; a blob touching
+    a whole object is not joined to it (real renders)."""
+    from workers.pipeline import Pipeline
+
+    name = "furniture-kit/chairDesk"
+    scene = render_scene(small_pipeline.catalog, names[name], 40, 20, 4, seed=1)
+    detector = _Fragmented(scene.mask, small_pipeline.detector.categories)
+    options = EstimateOptions(intrinsics=_k(scene))
+    results = {}
+    for gap in (-1.0, 0.01):
+        pipe = Pipeline(settings=small_settings, detector=detector,
+                        config=replace(small_pipeline.config, fragment_gap=gap))
+        est = pipe.estimate_detailed(scene.jpeg(), options)
+        assert len(est.objects) == 1
+        results[gap] = est.objects[0]
+    whole = np.count_nonzero(scene.mask)
+    assert np.count_nonzero(results[-1.0].instance.mask) < 0.7 * whole  # off: the answer is one half
+    assert np.array_equal(results[0.01].instance.mask, scene.mask)  # on: the union wins verification
+    assert results[0.01].silhouette_iou > results[-1.0].silhouette_iou + 0.1
+    assert results[0.01].best.cad_id == names[name]
+    # a whole object and a blob touching it: their union looks less like a model than the object
+    slab = Pipeline(settings=small_settings, detector=_Fragmented(scene.mask, small_pipeline.detector.categories, slab=True),
+                    config=replace(small_pipeline.config, fragment_gap=0.01))
+    (obj,) = slab.estimate_detailed(scene.jpeg(), options).objects
+    assert np.array_equal(obj.instance.mask, scene.mask)
+    # asked for several: the halves' union beats both (fragment_margin) and the halves, inside it,
+    # are not answered again (duplicate_overlap); the slab's union with the object is not kept
+    several = EstimateOptions(intrinsics=_k(scene), max_objects=3)
+    halves = Pipeline(settings=small_settings, detector=detector, config=replace(small_pipeline.config, fragment_gap=0.01))
+    objs = halves.estimate_detailed(scene.jpeg(), several).objects
+    assert np.array_equal(objs[0].instance.mask, scene.mask) and len(objs) == 1
+    objs = slab.estimate_detailed(scene.jpeg(), several).objects
+    assert any(np.array_equal(o.instance.mask, scene.mask) for o in objs)
+    assert not any(np.count_nonzero(o.instance.mask) > np.count_nonzero(scene.mask) for o in objs)
