@@ -37,8 +37,8 @@ class PipelineConfig:
     prior_inplane_range: float = 30.0  # degrees around the network's in-plane angle
     identity: bool = True  # the identity cue: log p(model | crop) from the network's embedding (workers/stages/identify.py)
     category_fusion: str = "product"  # detector | pose | product: whose category belief the search uses (measured)
-    identity_category_min: float = 1.1  # the identity cue's category (its models' summed probability) at least this
-    # likely is also searched, beside the detector's; > 1: never (0.5 measured: +4 of 759 photos, docs/BENCHMARKS.md)
+    identity_category_min: float = 0.9  # the identity cue's category (its models' summed probability) at least this
+    # likely is also searched, beside the detector's; > 1: never (0.9 measured: +10 of 759 photos, docs/BENCHMARKS.md)
     # retrieve (SM-AT / SM-NI)
     hypotheses: int = 3  # distinct chosen views whose neighbours are searched
     neighbour_radius: int = 1

@@ -228,7 +228,7 @@ def test_identity_category_searched_when_the_detector_names_another(small_pipeli
     wrong = next(c for c in small_pipeline.catalog.categories() if c != small_pipeline.catalog.get(names[name]).category)
     detector = _WrongCategory(small_pipeline.detector, wrong)
     base = replace(DEFAULT_CONFIG, category_fusion="detector")
-    off = Pipeline(settings=small_settings, detector=detector, config=base)
+    off = Pipeline(settings=small_settings, detector=detector, config=replace(base, identity_category_min=1.1))
     assert _round_trip(off, names, name, 215, 12, -5, 4)[0] == "none"
     on = Pipeline(settings=small_settings, detector=detector, config=replace(base, identity_category_min=0.5))
     assert _round_trip(on, names, name, 215, 12, -5, 4)[0] in ("model", "pose")

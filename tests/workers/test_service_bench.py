@@ -34,9 +34,10 @@ def test_service_bench_reduced(small_settings, tmp_path):
     a, b = jpeg_variant(base, 1), jpeg_variant(base, 2)
     assert a != b and a[:3] == b"\xff\xd8\xff"
 
+    # the budget only caps the run: on a busy machine each worker pool's start took 40 s (CI, 121 s at 120)
     try:
         report = service_bench(data_dir=small_settings.data_dir, redis_url=REDIS_URL, clients=4, duration_s=2.0,
-                               photos_dir=photos, e2e_jobs=3, overhead_jobs=2, estimate_repeats=1, budget_s=120.0,
+                               photos_dir=photos, e2e_jobs=3, overhead_jobs=2, estimate_repeats=1, budget_s=240.0,
                                profile=False)
     finally:
         client.flushdb()

@@ -60,11 +60,12 @@ class NetDetector:
         self.refine_params = SeededGrabCut()
         self.hint_params = SeededGrabCut(enlarge=0.0, slack=0.0, iters=3)  # outside the client's box is background
         self.categories = list(self.config.categories)
+        grabcut = f"grabcut-seeded-i{self.refine_params.iters}"  # its iterations change the masks a little
         if self.union:
-            self.version = f"{self.config.version}-{Path(weights).stem}+union({refiner.version},grabcut-seeded)"
+            self.version = f"{self.config.version}-{Path(weights).stem}+union({refiner.version},{grabcut})"
         else:
             self.version = (f"{self.config.version}-{Path(weights).stem}" + (f"+{refiner.version}" if refiner else "")
-                            + ("+grabcut-seeded" if refine_grabcut else ""))
+                            + (f"+{grabcut}" if refine_grabcut else ""))
         if edge_snap is not None:
             self.version += f"+edges(r{edge_snap.radius_frac:g})"
 

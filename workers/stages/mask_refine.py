@@ -11,8 +11,8 @@ not grow past the box. Seeded from the network's mask instead:
 * a band of ``slack`` x the box size beyond it is probable background, the rest background.
 
 Measured on the yardstick (docs/BENCHMARKS.md, "GrabCut seeded by SegNet's mask"): median mask
-IoU 0.896 (box-started GrabCut) -> 0.913, at 2 iterations instead of 3 and without the classical
-detector's proposal maps, which the box-started path computed and did not use.
+IoU 0.896 (box-started GrabCut) -> 0.913, at 2 iterations instead of 3 (1 since session 17) and
+without the classical detector's proposal maps, which the box-started path computed and did not use.
 """
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ class SeededGrabCut:
     slack: float = 0.1  # probable-background band beyond the enlarged box, x its size
     fg_level: float = 0.5  # blurred mask below this inside the box: starts probable background
     blur_px: float = 2.0  # Gaussian sigma (work px) of the mask before the split: a soft edge band
-    iters: int = 2
+    iters: int = 1  # 1 and 2 measured: the same masks, 1 is 10 ms faster (docs/BENCHMARKS.md, session 17)
     side: int = 160  # long side of the crop GrabCut works on (never at full size)
     min_seed_iou: float = 0.3  # a result overlapping the seed less than this is GrabCut lost: keep the seed
 
