@@ -100,6 +100,9 @@ class Pipeline:
             self.cache.unload(cad_id)
             self._renderer.drop_model(cad_id)
         n = self.cache.load(ready) + len(gone)
+        if self.settings.preload_meshes:  # a job never waits on a first-use mesh load
+            for cad_id in self.cache.models:
+                self.ensure_render_model(cad_id)
         if self.identity is not None:
             self.identity.refresh(self.cache.models)
         return n

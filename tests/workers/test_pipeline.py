@@ -343,3 +343,19 @@ def test_touching_fragments_are_verified_united(small_pipeline, small_settings, 
     objs = slab.estimate_detailed(scene.jpeg(), several).objects
     assert any(np.array_equal(o.instance.mask, scene.mask) for o in objs)
     assert not any(np.count_nonzero(o.instance.mask) > np.count_nonzero(scene.mask) for o in objs)
+
+
+def test_ready_models_meshes_are_registered_when_the_catalog_loads(small_pipeline, small_settings, monkeypatch):
+    """settings.preload_meshes: a worker registers every ready model's mesh with its renderer
+    when it loads the catalog, so no job pays a first-use mesh load; off, none is loaded up front.
+    (small_pipeline first: the identity cue's bank is then on disk and asks for no mesh.)"""
+    from workers.pipeline import Pipeline
+
+    register = Pipeline.ensure_render_model
+    for preload in (True, False):
+        asked = []
+        monkeypatch.setattr(Pipeline, "ensure_render_model", lambda self, cad_id: (asked.append(cad_id), register(self, cad_id)))
+        pipe = Pipeline(settings=small_settings.model_copy(update={"preload_meshes": preload}))
+        assert len(pipe.cache.models) >= 6
+        assert sorted(asked) == (sorted(pipe.cache.models) if preload else [])
+    assert all(pipe._renderer.has_model(c) for c in pipe.cache.models)
