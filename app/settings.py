@@ -49,6 +49,9 @@ class Settings(BaseSettings):
     mask_edge_snap: bool = Field(
         default=True, description="net: each detected mask's outline is moved onto the photo's edges by a guided "
                                    "filter at full size (~4 ms per object)")
+    detector_flip: bool = Field(
+        default=False, description="net: SegNet's output maps averaged with those of the mirrored photo (+~8 ms; "
+                                   "finds more objects among several, a few fewer alone: docs/BENCHMARKS.md)")
     mask_refiner_weights: Path | None = Field(
         default=None, description="MaskNet weights file (default: the shipped MaskNet checkpoint)")
     pose_weights: Path | None = Field(

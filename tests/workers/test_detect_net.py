@@ -108,3 +108,34 @@ def test_seeded_grabcut_tightens_segnets_masks(env):
     ys, xs = np.nonzero(box_only)
     assert len(xs) > 0.5 * (box[2] - box[0]) * (box[3] - box[1])
     assert xs.min() >= box[0] and xs.max() <= box[2] and ys.min() >= box[1] and ys.max() <= box[3]
+
+
+def test_mirror_average_puts_the_mirrored_maps_back_and_flips_dx():
+    """mirror_average by hand: a 1 x 3 valid map (width 4 with a padding column) of the image
+    [1, 2, 3] and of its mirror image [6, 5, 4] average to [(1+4)/2, (2+5)/2, (3+6)/2]; the dx
+    channel of the mirror's offsets changes sign, dy does not; padding keeps the image's value."""
+    from workers.stages.detect_net import mirror_average
+
+    img = np.array([[[1.0, 2.0, 3.0, 9.0]], [[10.0, 20.0, 30.0, 9.0]]])  # (C=2, H=1, W=4), column 3 is padding
+    mir = np.array([[[6.0, 5.0, 4.0, 7.0]], [[60.0, 50.0, 40.0, 7.0]]])
+    avg = mirror_average(np.stack([img, mir]), h=1, w=3)
+    assert np.allclose(avg[0, 0], [2.5, 3.5, 4.5, 8.0]) and np.allclose(avg[1, 0], [25.0, 35.0, 45.0, 8.0])
+    off = mirror_average(np.stack([img, mir]), h=1, w=3, negate=1)
+    assert np.allclose(off[0, 0], [2.5, 3.5, 4.5, 8.0])  # dy: as it is
+    assert np.allclose(off[1, 0], [(10 - 40) / 2, (20 - 50) / 2, (30 - 60) / 2, 1.0])  # dx: sign flipped
+
+
+def test_flip_averaged_detection_finds_the_object_and_mirrors_with_the_photo(env):
+    """CADPOSE_DETECTOR_FLIP: the photo's and its mirror image's maps averaged. On real renders the
+    masks are as good as without it (measured better on all four: IoU 0.32 -> 0.44 for the desk
+    chair), and the mirrored photo gives the mirrored mask (IoU >= 0.99 measured; the plain
+    network's are 0.50-0.95 apart), which a wrong cell mapping would break."""
+    catalog, names, plain = env
+    det = NetDetector(default_weights(), device="cpu", flip=True)
+    assert det.version.endswith("+flip") and not plain.version.endswith("+flip")
+    for seed, (name, a, e, i, cat) in enumerate(CASES):
+        scene = render_scene(catalog, names[name], a, e, i, seed=seed)
+        best = det.detect(scene.rgb, max_objects=1)[0]
+        assert _iou(best.mask, scene.mask) >= _iou(plain.detect(scene.rgb, max_objects=1)[0].mask, scene.mask) - 0.05, name
+        mirrored = det.detect(np.ascontiguousarray(scene.rgb[:, ::-1]), max_objects=1)[0]
+        assert _iou(mirrored.mask[:, ::-1], best.mask) > 0.98, name

@@ -94,7 +94,8 @@ def make_detector(settings) -> Detector:
 
         return NetDetector(settings.detector_weights or default_weights(), device=settings.device,
                            refine_grabcut=settings.detector_refine and method != "net", refiner=refiner,
-                           union=method == "union", edge_snap=EdgeSnap() if settings.mask_edge_snap else None)
+                           union=method == "union", edge_snap=EdgeSnap() if settings.mask_edge_snap else None,
+                           flip=settings.detector_flip)
     if kind == "maskrcnn":
         from workers.stages.detect_maskrcnn import MaskRCNNConfig, MaskRCNNDetector
 

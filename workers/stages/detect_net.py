@@ -36,6 +36,17 @@ from workers.stages.detect import Instance, clip_hint, check_rgb
 from workers.stages.mask_edges import EdgeSnap, snap_to_edges
 from workers.stages.mask_refine import SeededGrabCut, refine_mask
 
+def mirror_average(maps: np.ndarray, h: int, w: int, negate: int | None = None) -> np.ndarray:
+    """maps (2, C, H, W) of an image and its mirror image -> (C, H, W), their mean in the image's
+    frame over the valid h x w cells (cell j of a width-w map mirrors to w - 1 - j, exactly: the
+    input width is a multiple of the stride). negate: the channel that flips sign (the offsets' dx)."""
+    back = maps[1].copy()
+    back[:, :h, :w] = maps[1][:, :h, :w][:, :, ::-1]
+    if negate is not None:
+        back[negate] = -back[negate]
+    return (maps[0] + back) / 2
+
+
 def default_weights() -> Path:
     return SHIPPED_DIR / "segnet-v4.safetensors"
 
@@ -43,12 +54,13 @@ def default_weights() -> Path:
 class NetDetector:
     def __init__(self, weights: str | Path, device: str = "auto", params: DecodeParams = DecodeParams(),
                  hint_margin: float = 0.5, hint_grabcut: bool = True, refine_grabcut: bool = False, refiner=None,
-                 union: bool = False, edge_snap: EdgeSnap | None = None):
+                 union: bool = False, edge_snap: EdgeSnap | None = None, flip: bool = False):
         self.model, self.config = load_network(weights, "segnet", SegNetConfig, SegNet, device)
         self.device = next(self.model.parameters()).device
         example = torch.rand(1, 3, 288, 384, generator=torch.Generator().manual_seed(0)) * 255
         self.model = fast_cpu(self.model, example)  # BN folded, channels-last: ~2x on the CPU, same outputs
         self.params = params
+        self.flip = flip  # SegNet's maps averaged with its mirror image's (measured: docs/BENCHMARKS.md)
         self.hint_margin = hint_margin
         self.hint_grabcut = hint_grabcut  # client box: GrabCut's mask inside it (measured tighter), SegNet's category
         self.refine_grabcut = refine_grabcut  # no box: GrabCut seeded by each SegNet mask (tighter, +~25 ms each)
@@ -68,6 +80,8 @@ class NetDetector:
                             + (f"+{grabcut}" if refine_grabcut else ""))
         if edge_snap is not None:
             self.version += f"+edges(r{edge_snap.radius_frac:g})"
+        if flip:
+            self.version += "+flip"
 
     # -- one forward pass ----------------------------------------------------------------------
     def _run(self, rgb: np.ndarray) -> list:
@@ -78,13 +92,20 @@ class NetDetector:
         h_in, w_in = max(32, int(round(H * s / 4)) * 4), max(32, int(round(W * s / 4)) * 4)
         small = cv2.resize(rgb, (w_in, h_in), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
         Hp, Wp = -(-h_in // 32) * 32, -(-w_in // 32) * 32
-        pad = np.zeros((Hp, Wp, 3), np.float32)
-        pad[:h_in, :w_in] = small
-        x = torch.from_numpy(pad).permute(2, 0, 1)[None].to(self.device)
+        pad = np.zeros((1 + self.flip, Hp, Wp, 3), np.float32)
+        pad[0, :h_in, :w_in] = small
+        if self.flip:
+            pad[1, :h_in, :w_in] = small[:, ::-1]
+        x = torch.from_numpy(pad).permute(0, 3, 1, 2).to(self.device)
         with torch.inference_mode():
             out = self.model(x)
-        sem, ctr, off = (out[k][0].float().cpu().numpy() for k in ("semantic", "center", "offset"))
-        return decode(sem, ctr, off, (H, W), valid_hw=(h_in // 4, w_in // 4), params=self.params)
+        sem, ctr, off = (out[k].float().cpu().numpy() for k in ("semantic", "center", "offset"))
+        h4, w4 = h_in // 4, w_in // 4
+        if self.flip:
+            sem, ctr, off = (mirror_average(a, h4, w4, negate=k) for a, k in ((sem, None), (ctr, None), (off, 1)))
+        else:
+            sem, ctr, off = sem[0], ctr[0], off[0]
+        return decode(sem, ctr, off, (H, W), valid_hw=(h4, w4), params=self.params)
 
     def _instance(self, d, offset_xy=(0, 0), full_hw=None, clip_box=None) -> Instance | None:
         mask = d.mask
