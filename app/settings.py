@@ -58,7 +58,7 @@ class Settings(BaseSettings):
         default=None, description="rotation network weights (default: the shipped PoseNet checkpoint, if present)")
     preload_meshes: bool = Field(
         default=True, description="every ready model's mesh is registered with the worker's renderer when the "
-                                  "catalog is loaded (~40 ms a model, once), not when a job first needs it")
+                                  "catalog is loaded (~23 ms a model, once), not when a job first needs it")
     # Service and queue.
     api_workers: int = Field(default=1, description="cadpose serve: API processes (uvicorn workers) behind the port")
     worker_threads: int = Field(

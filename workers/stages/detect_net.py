@@ -36,6 +36,7 @@ from workers.stages.detect import Instance, clip_hint, check_rgb
 from workers.stages.mask_edges import EdgeSnap, snap_to_edges
 from workers.stages.mask_refine import SeededGrabCut, refine_mask
 
+
 def mirror_average(maps: np.ndarray, h: int, w: int, negate: int | None = None) -> np.ndarray:
     """maps (2, C, H, W) of an image and its mirror image -> (C, H, W), their mean in the image's
     frame over the valid h x w cells (cell j of a width-w map mirrors to w - 1 - j, exactly: the
@@ -101,8 +102,8 @@ class NetDetector:
             out = self.model(x)
         sem, ctr, off = (out[k].float().cpu().numpy() for k in ("semantic", "center", "offset"))
         h4, w4 = h_in // 4, w_in // 4
-        if self.flip:
-            sem, ctr, off = (mirror_average(a, h4, w4, negate=k) for a, k in ((sem, None), (ctr, None), (off, 1)))
+        if self.flip:  # offsets are (dy, dx): the mirror's dx changes sign
+            sem, ctr, off = mirror_average(sem, h4, w4), mirror_average(ctr, h4, w4), mirror_average(off, h4, w4, negate=1)
         else:
             sem, ctr, off = sem[0], ctr[0], off[0]
         return decode(sem, ctr, off, (H, W), valid_hw=(h4, w4), params=self.params)

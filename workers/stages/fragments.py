@@ -23,7 +23,8 @@ from workers.stages.detect import Instance
 def touching(a: np.ndarray, b: np.ndarray, gap_px: int, ba=None, bb=None) -> bool:
     """Whether masks a and b (H, W) bool are 8-neighbours with at most gap_px pixels between them
     (ba, bb: their boxes when known, e.g. an Instance's, so the whole masks are not scanned again)."""
-    ba, bb = ba or mask_bbox(a), bb or mask_bbox(b)
+    ba = mask_bbox(a) if ba is None else ba
+    bb = mask_bbox(b) if bb is None else bb
     if ba is None or bb is None:
         return False
     if ba[0] - gap_px > bb[2] or bb[0] - gap_px > ba[2] or ba[1] - gap_px > bb[3] or bb[1] - gap_px > ba[3]:
