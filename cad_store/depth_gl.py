@@ -93,6 +93,9 @@ def linear_depth(buf: np.ndarray, znear: float, zfar: float) -> np.ndarray:
     return out.astype(np.float32)
 
 
+TILES = 12  # silhouettes drawn per pass (the refinement's compass search tries 12 poses a step)
+
+
 class DepthRenderer:
     """Raw-GL depth renders of registered meshes (canonical frame), one EGL context of its own."""
 
@@ -108,7 +111,7 @@ class DepthRenderer:
         self._program = self._link(_VERTEX, _FRAGMENT)
         self._mvp = GL.glGetUniformLocation(self._program, "mvp")
         self._models: dict[str, tuple[int, int, int, int]] = {}  # key -> (VAO, VBO, EBO, index count)
-        self._fbos: dict[bool, tuple] = {}  # colour? -> ((width, height), framebuffer, renderbuffers)
+        self._fbos: dict[tuple, tuple] = {}  # (colour?, slot) -> ((width, height), framebuffer, renderbuffers)
         self._colour_program = self._link(_COLOUR_VERTEX, _COLOUR_FRAGMENT)
         self._cu = {n: GL.glGetUniformLocation(self._colour_program, n) for n in ("mvp", "model_view", "to_light", "ambient", "intensity")}
         self._colour_models: dict[str, tuple[int, int, int]] = {}  # key -> (VAO, VBO, vertex count)
@@ -148,16 +151,18 @@ class DepthRenderer:
             raise RuntimeError(("colour" if colour else "depth") + " framebuffer incomplete")
         return fbo, rbs
 
-    def _framebuffer(self, width: int, height: int, colour: bool) -> int:
-        """The depth or colour pass's framebuffer at this size (rebuilt when the size changes)."""
+    def _framebuffer(self, width: int, height: int, colour: bool, slot: str = "") -> int:
+        """The depth or colour pass's framebuffer at this size (rebuilt when the size changes);
+        slot: a pass of its own (the tiled silhouettes), so passes of other sizes do not rebuild it."""
         GL = self._gl
-        size, fbo, rbs = self._fbos.get(colour, ((0, 0), None, []))
+        key = (colour, slot)
+        size, fbo, rbs = self._fbos.get(key, ((0, 0), None, []))
         if size != (width, height):
             if fbo is not None:
                 GL.glDeleteFramebuffers(1, [fbo])
                 GL.glDeleteRenderbuffers(len(rbs), rbs)
             fbo, rbs = self._make_framebuffer(width, height, colour)
-            self._fbos[colour] = ((width, height), fbo, rbs)
+            self._fbos[key] = ((width, height), fbo, rbs)
         return fbo
 
     def _start_pass(self, fbo: int, T_cam_from_canon, K, width: int, height: int, znear: float, zfar: float) -> np.ndarray:
@@ -277,3 +282,39 @@ class DepthRenderer:
         buf = GL.glReadPixels(0, 0, width, height, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT)
         depth = np.frombuffer(buf, np.float32).reshape(height, width)[::-1]
         return linear_depth(depth, znear, zfar)
+
+    def silhouettes(self, key: str, Ts: list[np.ndarray], K: np.ndarray, width: int, height: int,
+                    znear: float = 0.01, zfar: float = 1000.0) -> list[np.ndarray]:
+        """(height, width) bool silhouettes of the model at each pose of Ts, all drawn side by side
+        into one framebuffer (a viewport and scissor box per tile) and read back once: the
+        per-render cost is mostly the draw's set-up and the read-back, not the pixels. Each tile is
+        the same rasterisation as render()'s (its depth > 0), shifted by whole pixels."""
+        if not Ts:
+            return []
+        GL = self._gl
+        self._platform.make_current()
+        n = len(Ts)
+        fbo = self._framebuffer(width * TILES, height, colour=False, slot="tiles")
+        vao, _, _, count = self._models[key]
+        P = projection_matrix(K, width, height, znear, zfar)
+        out = []
+        for first in range(0, n, TILES):
+            batch = Ts[first:first + TILES]
+            self._start_pass(fbo, batch[0], K, width * TILES, height, znear, zfar)
+            GL.glClear(GL.GL_DEPTH_BUFFER_BIT)
+            GL.glUseProgram(self._program)
+            GL.glBindVertexArray(vao)
+            GL.glEnable(GL.GL_SCISSOR_TEST)  # no fragment of one tile may land in the next
+            for i, T in enumerate(batch):
+                GL.glViewport(width * i, 0, width, height)
+                GL.glScissor(width * i, 0, width, height)
+                V = np.diag([1.0, -1.0, -1.0, 1.0]) @ np.asarray(T, np.float64)
+                GL.glUniformMatrix4fv(self._mvp, 1, GL.GL_TRUE, (P @ V).astype(np.float32))
+                GL.glDrawElements(GL.GL_TRIANGLES, count, GL.GL_UNSIGNED_INT, ctypes.c_void_p(0))
+            GL.glDisable(GL.GL_SCISSOR_TEST)
+            GL.glBindVertexArray(0)
+            w = width * len(batch)
+            buf = GL.glReadPixels(0, 0, w, height, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT)
+            hit = (np.frombuffer(buf, np.float32).reshape(height, w) < 1.0)[::-1]  # depth 1 = cleared
+            out += [hit[:, width * i:width * (i + 1)] for i in range(len(batch))]
+        return out

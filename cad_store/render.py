@@ -176,6 +176,19 @@ class Renderer:
             depth = renderer.render(scene, flags=pr.RenderFlags.DEPTH_ONLY)
             return None, depth.astype(np.float32)
 
+    def silhouettes(self, key: str, Ts: list[np.ndarray], K: np.ndarray, width: int, height: int,
+                    znear: float = 0.01, zfar: float = 1000.0) -> list[np.ndarray]:
+        """(height, width) bool silhouettes (depth > 0) of the model at each pose of Ts: the raw
+        renderer draws them side by side and reads them back at once (depth_gl.silhouettes);
+        without it, one pyrender depth render each."""
+        with self._lock:
+            self._ensure(width, height)
+            if self._raw is not None:
+                if not self._raw.has_model(key):
+                    self._raw.add_model(key, *self._merged[key])
+                return self._raw.silhouettes(key, list(Ts), K, width, height, znear, zfar)
+        return [self.render(key, T, K, width, height, color=False, znear=znear, zfar=zfar)[1] > 0 for T in Ts]
+
     def render_flat(self, key: str, T_cam_from_canon: np.ndarray, K: np.ndarray, width: int, height: int,
                     light: Light = HEADLIGHT, supersample: int = 2) -> tuple[np.ndarray, np.ndarray]:
         """A cheap colour render for comparing with a photo: (rgb (H, W, 3) uint8, mask (H, W) bool).

@@ -71,6 +71,7 @@ class PipelineConfig:
     rerank_renders: int = 1  # render budget of each candidate's refinement (1 = placed, not refined; 1 and 40 measured)
     refine_renders: int = 70  # ... of the chosen one's final refinement (30 / 40 / 50 / 70 measured, docs/BENCHMARKS.md)
     refine_rot_step_deg: float = 6.0  # first rotation step (final refinement: half); halves down to 0.75
+    tiled_silhouettes: bool = True  # a search step's silhouettes drawn side by side, read back once (measured faster)
     # rotations each candidate is placed from (its feature view, its model's best silhouette view,
     # the rotation network's continuous angles); the start whose silhouette fits best is kept
     place_starts: tuple[str, ...] = ("feature", "silhouette", "network")

@@ -150,3 +150,25 @@ def test_flat_colour_mesh_and_the_pyrender_fallback(raw):
         raw._raw = saved
     np.testing.assert_array_equal(rgb, pr_rgb)
     np.testing.assert_array_equal(mask, pr_depth > 0)
+
+
+def test_silhouettes_drawn_side_by_side_are_each_poses_own_render(raw):
+    """Renderer.silhouettes (one pass of tiles, read back once) against one render() per pose,
+    for more poses than a pass holds (two passes), in order; the tiles do not bleed into each other."""
+    from cad_store.depth_gl import TILES
+
+    K = k_matrix(150.0, 150.0, 55.5, 55.5)
+    poses = [make_transform(view_rotation(17 * k, 10 + 3 * k, 4 * k - 20), [0.1 * (k % 3) - 0.1, 0.0, 3.0])
+             for k in range(TILES + 3)]
+    sils = raw.silhouettes("depth-gl-box", poses, K, 112, 112)
+    assert len(sils) == len(poses) and all(s.shape == (112, 112) and s.dtype == bool for s in sils)
+    for T, s in zip(poses, sils):
+        one = raw.render("depth-gl-box", T, K, 112, 112, color=False)[1] > 0
+        # the same rasterisation shifted by whole pixels: at most the odd edge pixel rounds the other way
+        assert (s ^ one).sum() <= 2 and one.sum() > 500
+    # a pose far off to the side covers its own tile only: its neighbours stay as they were
+    off = make_transform(np.eye(3), [1.6, 0.0, 3.0])  # the box's image crosses the tile's right edge
+    a, b, c = raw.silhouettes("depth-gl-box", [poses[0], off, poses[0]], K, 112, 112)
+    np.testing.assert_array_equal(a, c)
+    assert b[:, -1].any() and (a ^ (raw.render("depth-gl-box", poses[0], K, 112, 112, color=False)[1] > 0)).sum() <= 2
+    assert raw.silhouettes("depth-gl-box", [], K, 112, 112) == []

@@ -89,3 +89,19 @@ def test_the_true_model_looks_more_like_the_photo_than_a_near_twin(placed_scene)
     v, _ = placer().place(van)
     assert s.lab > v.lab and s.hist > v.hist and s.hog > 0.5
     assert logit(s, DEFAULT_CONFIG.fused_weights) > logit(v, DEFAULT_CONFIG.fused_weights)
+
+
+def test_tiled_silhouettes_place_and_polish_as_one_render_each(placed_scene):
+    """config.tiled_silhouettes (a step's silhouettes in one pass) against one render per pose: the
+    same start is kept and the polished pose is the same to the odd edge pixel."""
+    scene, placer, back = placed_scene
+    network = {"network": view_rotation(131, 12, -5)}
+    out = {}
+    for tiled in (True, False):
+        p = placer(replace(DEFAULT_CONFIG, tiled_silhouettes=tiled))
+        c, fit = p.place(back, network)
+        out[tiled] = (c, p.polish((c, fit)))
+    (c1, (pc1, f1)), (c0, (pc0, f0)) = out[True], out[False]
+    assert c1.start == c0.start == "network" and c1.refined_iou == pytest.approx(c0.refined_iou, abs=1e-9)
+    assert pc1.refined_iou == pytest.approx(pc0.refined_iou, abs=0.01) and pc1.refined_iou > 0.85
+    assert geodesic_deg(f1.T_cam_from_canon[:3, :3], f0.T_cam_from_canon[:3, :3]) < 1.0

@@ -101,6 +101,15 @@ def test_refine_recovers_a_perturbed_pose_on_a_real_render(env, name, a, e, i):
     t, t_gt = out.T_cam_from_canon[:3, 3], scene.T_cam_from_canon[:3, 3]
     assert np.linalg.norm(t - t_gt) / np.linalg.norm(t_gt) < 0.03
     assert out.iou == pytest.approx(mask_iou(render(out.T_cam_from_canon, K_crop), target))
+    # a step's poses rendered at once: the search is the same (exactly, given the same silhouettes) ...
+    same = refine_pose(render, T0, K_crop, target, max_renders=60,
+                       render_many=lambda Ts, K: [render(T, K) for T in Ts])
+    np.testing.assert_array_equal(same.T_cam_from_canon, out.T_cam_from_canon)
+    assert (same.iou, same.renders) == (out.iou, out.renders)
+    # ... and with the renderer's tiled silhouettes it lands as well (edge pixels may round otherwise)
+    tiled = refine_pose(render, T0, K_crop, target, max_renders=60,
+                        render_many=lambda Ts, K: r.silhouettes(scene.cad_id, Ts, K, S, S))
+    assert tiled.renders == out.renders and tiled.iou == pytest.approx(out.iou, abs=0.01)
 
 
 def test_appearance_scores_hand_values():

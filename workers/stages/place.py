@@ -55,9 +55,9 @@ class Placer:
         fits = {k: fit_pose(model.hull, R, self.bbox_orig, (img.original_width, img.original_height), self.K_known, cfg)
                 for k, R in tried.items()}
         name = next(iter(fits))
-        if len(fits) > 1:  # a depth-only render each (~3 ms at 112 px) decides the start
-            render, _ = self._crop_renderer(c.cad_id, fits[name].K)
-            score = {k: mask_iou(render(f.T_cam_from_canon, self._crop_K(f.K)), self.crop.target) for k, f in fits.items()}
+        if len(fits) > 1:  # a depth-only silhouette each decides the start
+            sils = self._silhouettes(c.cad_id, [(f.T_cam_from_canon, self._crop_K(f.K)) for f in fits.values()])
+            score = {k: mask_iou(sil, self.crop.target) for k, sil in zip(fits, sils)}
             if "network" in tried and cfg.place_network_weight:  # IoU less a cost per 30 deg away from the network
                 for k in score:
                     d = symmetric_geodesic_deg(tried[k], tried["network"], model.symmetry)
@@ -68,7 +68,7 @@ class Placer:
         T = fit.T_cam_from_canon
         if cfg.refine and cfg.rerank_renders > 1:
             T = refine_pose(render, T, K_crop, self.crop.target, max_renders=cfg.rerank_renders,
-                            rot_step_deg=cfg.refine_rot_step_deg).T_cam_from_canon
+                            rot_step_deg=cfg.refine_rot_step_deg, render_many=self._many(c.cad_id)).T_cam_from_canon
         # raw-GL colour with pyrender's shading (about 1/4 of pyrender's time), its silhouette from the same
         # draw; the fused weights are fitted on exactly these renders
         rgb, sil = self.renderer.render_flat(c.cad_id, T, K_crop, cfg.refine_size, cfg.refine_size)
@@ -85,7 +85,7 @@ class Placer:
             return placement
         render, K_crop = self._crop_renderer(c.cad_id, fit.K)
         r = refine_pose(render, fit.T_cam_from_canon, K_crop, self.crop.target, max_renders=cfg.refine_renders,
-                        rot_step_deg=cfg.refine_rot_step_deg / 2)
+                        rot_step_deg=cfg.refine_rot_step_deg / 2, render_many=self._many(c.cad_id))
         return replace(c, refined_iou=r.iou), replace(fit, T_cam_from_canon=r.T_cam_from_canon)
 
     def _crop_renderer(self, cad_id: str, K: np.ndarray):
@@ -97,6 +97,23 @@ class Placer:
             return self.renderer.render(cad_id, T_, K_, S, S, color=False)[1] > 0
 
         return render, self._crop_K(K)
+
+    def _many(self, cad_id: str):
+        """render_many for refine_pose: a step's poses drawn in one pass (depth_gl.silhouettes);
+        None (one render each) when config.tiled_silhouettes is off."""
+        S = self.config.refine_size
+        if not self.config.tiled_silhouettes:
+            return None
+        return lambda Ts, K_crop: self.renderer.silhouettes(cad_id, Ts, K_crop, S, S)
+
+    def _silhouettes(self, cad_id: str, poses: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+        """Crop silhouettes of (T_cam_from_canon, K_crop) pairs; one pass when they share K_crop
+        (a known K), else one each (each start's estimated focal length differs)."""
+        self.ensure_model(cad_id)
+        S = self.config.refine_size
+        if self.config.tiled_silhouettes and all(np.array_equal(K, poses[0][1]) for _, K in poses):
+            return self.renderer.silhouettes(cad_id, [T for T, _ in poses], poses[0][1], S, S)
+        return [self.renderer.render(cad_id, T, K, S, S, color=False)[1] > 0 for T, K in poses]
 
     def _crop_K(self, K: np.ndarray) -> np.ndarray:
         """The refine crop's intrinsics for original-image intrinsics K."""

@@ -28,6 +28,8 @@ from workers.stages.detect import mask_iou
 
 # renders the model's silhouette (S, S) bool at T_cam_from_canon with crop intrinsics K_crop
 SilhouetteRenderer = Callable[[np.ndarray, np.ndarray], np.ndarray]
+# ... the silhouettes of several poses at once: (list of T_cam_from_canon, K_crop) -> list of (S, S) bool
+ManyRenderer = Callable[[list, np.ndarray], list]
 
 
 @dataclass(frozen=True)
@@ -81,8 +83,11 @@ def refine_pose(
     shift_step_px: float = 2.0,
     depth_step: float = 0.03,
     min_rot_step_deg: float = 0.75,
+    render_many: ManyRenderer | None = None,
 ) -> RefineResult:
-    """target (S, S) bool: the detected mask in the crop whose intrinsics are K_crop."""
+    """target (S, S) bool: the detected mask in the crop whose intrinsics are K_crop.
+    render_many: renders a step's poses at once (the same silhouettes as render's, cheaper);
+    the search and its result do not change."""
     target = np.asarray(target, bool)
     T = np.asarray(T0, np.float64)
     sil = render(T, K_crop)
@@ -96,18 +101,20 @@ def refine_pose(
             T, best = T1, iou1
     steps = np.array([rot_step_deg] * 3 + [shift_step_px] * 2 + [depth_step], np.float64)
     while renders < max_renders and steps[0] >= min_rot_step_deg:
-        cand_T, cand_iou = None, best
+        tries = []  # every +/- step, in order, as far as the budget goes
         for k in range(6):
             for sign in (1.0, -1.0):
-                if renders >= max_renders:
-                    break
-                p = np.zeros(6)
-                p[k] = sign * steps[k]
-                Tk = perturb(T, K_crop, p)
-                iou = mask_iou(render(Tk, K_crop), target)
-                renders += 1
-                if iou > cand_iou + 1e-6:
-                    cand_T, cand_iou = Tk, iou
+                if renders + len(tries) < max_renders:
+                    p = np.zeros(6)
+                    p[k] = sign * steps[k]
+                    tries.append(perturb(T, K_crop, p))
+        sils = render_many(tries, K_crop) if render_many is not None else [render(Tk, K_crop) for Tk in tries]
+        renders += len(tries)
+        cand_T, cand_iou = None, best
+        for Tk, sil_k in zip(tries, sils):
+            iou = mask_iou(sil_k, target)
+            if iou > cand_iou + 1e-6:
+                cand_T, cand_iou = Tk, iou
         if cand_T is None:
             steps = steps / 2
         else:
