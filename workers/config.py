@@ -45,6 +45,7 @@ class PipelineConfig:
     ratio_test: float = 0.85
     ransac_threshold_frac: float = 0.033  # of the crop side: 20 px at DELF's ~600 px
     ransac_iters: int = 500
+    ransac_refine_iters: int = 10  # Levenberg-Marquardt steps on RANSAC's inliers (OpenCV's default; 0 measured)
     min_inliers: int = 4
     # fused scorer (workers/stages/rerank.py): conditional-logit weights of (refined IoU, silhouette
     # IoU, log(1 + inliers), s_AT, identity, ncc, colour, lab, hog, hist), fitted by `cadpose bench

@@ -117,7 +117,7 @@ def score_pair(
     dst = _rotate_points(template.xy[ti].astype(np.float64), inplane, size).astype(np.float32)
     A, inl = cv2.estimateAffine2D(
         src, dst, method=cv2.RANSAC, ransacReprojThreshold=config.ransac_threshold_frac * size,
-        maxIters=config.ransac_iters, confidence=0.99, refineIters=10,
+        maxIters=config.ransac_iters, confidence=0.99, refineIters=config.ransac_refine_iters,
     )
     if A is None or inl is None:
         return 0, None
