@@ -115,6 +115,7 @@ class DepthRenderer:
         self._colour_program = self._link(_COLOUR_VERTEX, _COLOUR_FRAGMENT)
         self._cu = {n: GL.glGetUniformLocation(self._colour_program, n) for n in ("mvp", "model_view", "to_light", "ambient", "intensity")}
         self._colour_models: dict[str, tuple[int, int, int]] = {}  # key -> (VAO, VBO, vertex count)
+        self._tile_depth: np.ndarray | None = None  # silhouettes()'s read-back buffer
 
     def _link(self, vertex_src: str, fragment_src: str) -> int:
         GL = self._gl
@@ -313,8 +314,14 @@ class DepthRenderer:
                 GL.glDrawElements(GL.GL_TRIANGLES, count, GL.GL_UNSIGNED_INT, ctypes.c_void_p(0))
             GL.glDisable(GL.GL_SCISSOR_TEST)
             GL.glBindVertexArray(0)
-            w = width * len(batch)
-            buf = GL.glReadPixels(0, 0, w, height, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT)
-            hit = (np.frombuffer(buf, np.float32).reshape(height, w) < 1.0)[::-1]  # depth 1 = cleared
-            out += [hit[:, width * i:width * (i + 1)] for i in range(len(batch))]
+            # read into one kept buffer, its rows the full pass's width (a fresh 0.6 MB array a
+            # pass is mmap'ed and freed each time by the allocator)
+            if self._tile_depth is None or self._tile_depth.shape != (height, width * TILES):
+                self._tile_depth = np.empty((height, width * TILES), np.float32)
+            GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 4)
+            GL.glPixelStorei(GL.GL_PACK_ROW_LENGTH, width * TILES)
+            GL.glReadPixels(0, 0, width * len(batch), height, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT, self._tile_depth)
+            GL.glPixelStorei(GL.GL_PACK_ROW_LENGTH, 0)
+            rows = self._tile_depth[::-1]
+            out += [rows[:, width * i:width * (i + 1)] < 1.0 for i in range(len(batch))]  # depth 1 = cleared
         return out
