@@ -286,10 +286,12 @@ class DepthRenderer:
 
     def silhouettes(self, key: str, Ts: list[np.ndarray], K: np.ndarray, width: int, height: int,
                     znear: float = 0.01, zfar: float = 1000.0) -> list[np.ndarray]:
-        """(height, width) bool silhouettes of the model at each pose of Ts, all drawn side by side
-        into one framebuffer (a viewport and scissor box per tile) and read back once: the
-        per-render cost is mostly the draw's set-up and the read-back, not the pixels. Each tile is
-        the same rasterisation as render()'s (its depth > 0), shifted by whole pixels."""
+        """(height, width) bool silhouettes of the model at each pose of Ts, up to TILES of them
+        drawn side by side into one framebuffer (a viewport and scissor box per tile) and read
+        back once: one pass's set-up, synchronisation and read-back for twelve poses (measured
+        about half the cost a silhouette of render(), docs/BENCHMARKS.md). Each tile is render()'s
+        rasterisation (its depth > 0) shifted by whole pixels: the same up to sub-pixel rounding
+        at an edge."""
         if not Ts:
             return []
         GL = self._gl
@@ -314,14 +316,14 @@ class DepthRenderer:
                 GL.glDrawElements(GL.GL_TRIANGLES, count, GL.GL_UNSIGNED_INT, ctypes.c_void_p(0))
             GL.glDisable(GL.GL_SCISSOR_TEST)
             GL.glBindVertexArray(0)
-            # read into one kept buffer, its rows the full pass's width (a fresh 0.6 MB array a
-            # pass is mmap'ed and freed each time by the allocator)
+            # into one kept buffer whose rows are the pass's full width, not a fresh 0.6 MB array a pass
             if self._tile_depth is None or self._tile_depth.shape != (height, width * TILES):
                 self._tile_depth = np.empty((height, width * TILES), np.float32)
-            GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 4)
             GL.glPixelStorei(GL.GL_PACK_ROW_LENGTH, width * TILES)
-            GL.glReadPixels(0, 0, width * len(batch), height, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT, self._tile_depth)
-            GL.glPixelStorei(GL.GL_PACK_ROW_LENGTH, 0)
+            try:
+                GL.glReadPixels(0, 0, width * len(batch), height, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT, self._tile_depth)
+            finally:  # the other read-backs assume tightly packed rows
+                GL.glPixelStorei(GL.GL_PACK_ROW_LENGTH, 0)
             rows = self._tile_depth[::-1]
             out += [rows[:, width * i:width * (i + 1)] < 1.0 for i in range(len(batch))]  # depth 1 = cleared
         return out
