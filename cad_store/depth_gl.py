@@ -93,6 +93,13 @@ def linear_depth(buf: np.ndarray, znear: float, zfar: float) -> np.ndarray:
     return out.astype(np.float32)
 
 
+def mvp_matrix(P: np.ndarray, T_cam_from_canon: np.ndarray) -> np.ndarray:
+    """(4, 4) float32 clip-from-canonical matrix: projection P after the camera pose, the camera
+    turned from OpenCV's axes (x right, y down, z forward) to OpenGL's (y up, z backward)."""
+    V = np.diag([1.0, -1.0, -1.0, 1.0]) @ np.asarray(T_cam_from_canon, np.float64)
+    return (P @ V).astype(np.float32)
+
+
 TILES = 12  # silhouettes drawn per pass (the refinement's compass search tries 12 poses a step)
 
 
@@ -169,8 +176,6 @@ class DepthRenderer:
     def _start_pass(self, fbo: int, T_cam_from_canon, K, width: int, height: int, znear: float, zfar: float) -> np.ndarray:
         """Bind fbo, set the state both passes share; -> the (4, 4) float32 MVP matrix."""
         GL = self._gl
-        # camera: OpenCV (x right, y down, z forward) -> OpenGL (y up, z backward)
-        V = np.diag([1.0, -1.0, -1.0, 1.0]) @ np.asarray(T_cam_from_canon, np.float64)
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, fbo)
         GL.glViewport(0, 0, width, height)
         GL.glEnable(GL.GL_DEPTH_TEST)
@@ -179,7 +184,7 @@ class DepthRenderer:
         GL.glCullFace(GL.GL_BACK)  # an open mesh seen from behind leaves the same holes as in colour
         GL.glFrontFace(GL.GL_CCW)
         GL.glClearDepth(1.0)
-        return (projection_matrix(K, width, height, znear, zfar) @ V).astype(np.float32)
+        return mvp_matrix(projection_matrix(K, width, height, znear, zfar), T_cam_from_canon)
 
     def _free(self, vao: int, buffers: list[int]) -> None:
         GL = self._gl
@@ -289,7 +294,7 @@ class DepthRenderer:
         """(height, width) bool silhouettes of the model at each pose of Ts, up to TILES of them
         drawn side by side into one framebuffer (a viewport and scissor box per tile) and read
         back once: one pass's set-up, synchronisation and read-back for twelve poses (measured
-        about half the cost a silhouette of render(), docs/BENCHMARKS.md). Each tile is render()'s
+        0.5-0.8 x render()'s cost a silhouette, docs/BENCHMARKS.md). Each tile is render()'s
         rasterisation (its depth > 0) shifted by whole pixels: the same up to sub-pixel rounding
         at an edge."""
         if not Ts:
@@ -311,8 +316,7 @@ class DepthRenderer:
             for i, T in enumerate(batch):
                 GL.glViewport(width * i, 0, width, height)
                 GL.glScissor(width * i, 0, width, height)
-                V = np.diag([1.0, -1.0, -1.0, 1.0]) @ np.asarray(T, np.float64)
-                GL.glUniformMatrix4fv(self._mvp, 1, GL.GL_TRUE, (P @ V).astype(np.float32))
+                GL.glUniformMatrix4fv(self._mvp, 1, GL.GL_TRUE, mvp_matrix(P, T))
                 GL.glDrawElements(GL.GL_TRIANGLES, count, GL.GL_UNSIGNED_INT, ctypes.c_void_p(0))
             GL.glDisable(GL.GL_SCISSOR_TEST)
             GL.glBindVertexArray(0)

@@ -56,7 +56,13 @@ class Placer:
                 for k, R in tried.items()}
         name = next(iter(fits))
         if len(fits) > 1:  # a depth-only silhouette each decides the start
-            sils = self._silhouettes(c.cad_id, [(f.T_cam_from_canon, self._crop_K(f.K)) for f in fits.values()])
+            render, _ = self._crop_renderer(c.cad_id, fits[name].K)
+            Ks = [self._crop_K(f.K) for f in fits.values()]
+            many = self._many(c.cad_id)
+            if many is not None and all(np.array_equal(K, Ks[0]) for K in Ks):  # one K (a client's): one pass
+                sils = many([f.T_cam_from_canon for f in fits.values()], Ks[0])
+            else:  # each start's estimated focal length differs
+                sils = [render(f.T_cam_from_canon, K) for f, K in zip(fits.values(), Ks)]
             score = {k: mask_iou(sil, self.crop.target) for k, sil in zip(fits, sils)}
             if "network" in tried and cfg.place_network_weight:  # IoU less a cost per 30 deg away from the network
                 for k in score:
@@ -105,15 +111,6 @@ class Placer:
         if not self.config.tiled_silhouettes:
             return None
         return lambda Ts, K_crop: self.renderer.silhouettes(cad_id, Ts, K_crop, S, S)
-
-    def _silhouettes(self, cad_id: str, poses: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
-        """Crop silhouettes of (T_cam_from_canon, K_crop) pairs; one pass when they share K_crop
-        (a known K), else one each (each start's estimated focal length differs)."""
-        self.ensure_model(cad_id)
-        S = self.config.refine_size
-        if self.config.tiled_silhouettes and all(np.array_equal(K, poses[0][1]) for _, K in poses):
-            return self.renderer.silhouettes(cad_id, [T for T, _ in poses], poses[0][1], S, S)
-        return [self.renderer.render(cad_id, T, K, S, S, color=False)[1] > 0 for T, K in poses]
 
     def _crop_K(self, K: np.ndarray) -> np.ndarray:
         """The refine crop's intrinsics for original-image intrinsics K."""
