@@ -35,6 +35,9 @@ class Settings(BaseSettings):
     # Default catalog seeded into an empty data dir.
     seed_default_catalog: bool = True
     device: str = Field(default="auto", description="auto | cpu | cuda")
+    net_runtime: str = Field(
+        default="auto", description="the networks on the CPU: auto / onnxruntime (traced at load and run by ONNX "
+                                    "Runtime, 2-3x faster, checked against torch; torch if that fails) | torch")
     # Detection (workers/stages/detect.py).
     detector: str = Field(default="net", description="net | maskrcnn | classical")
     detector_weights: Path | None = Field(

@@ -118,7 +118,7 @@ class Pipeline:
             if self.settings.pose_weights:
                 raise FileNotFoundError(f"CADPOSE_POSE_WEIGHTS: no file at {path}")
             return None
-        return PoseNetStage(path, device=self.settings.device)
+        return PoseNetStage(path, device=self.settings.device, runtime=self.settings.net_runtime)
 
     def model_versions(self) -> dict[str, str]:
         pose = MODEL_VERSIONS["pose"]

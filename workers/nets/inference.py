@@ -6,7 +6,8 @@
 * Channels-last memory: oneDNN's depthwise and 1x1 convolutions run faster on NHWC than on NCHW.
 
 Measured on SegNet at 384 x 288 (docs/BENCHMARKS.md, "Faster network inference"): about 2x.
-``fast_cpu`` checks the new module against the original on an example input and keeps the
+ONNX Runtime (workers/nets/onnx_cpu.py), the default where it is installed, is about 2x faster
+again. ``fast_cpu`` checks the new module against the original on an example input and keeps the
 original when they disagree or the new one fails.
 """
 from __future__ import annotations
@@ -56,20 +57,44 @@ def _close(a, b, tol: float) -> bool:
     return a == b
 
 
-def fast_cpu(model: nn.Module, example: torch.Tensor, tol: float = 1e-3) -> nn.Module:
+RUNTIMES = ("auto", "onnxruntime", "torch")
+
+
+def fast_cpu(model: nn.Module, example: torch.Tensor, tol: float = 1e-3, runtime: str = "auto",
+             dynamic: dict[int, str] | None = None) -> nn.Module:
     """An eval-mode model on the CPU -> a faster module with the same inputs and outputs (checked
     on `example`, to tol x the output's scale); anything else, or a failed check, gives the model
-    back as it is. The original is left untouched."""
+    back as it is. The original is left untouched.
+
+    runtime: "auto" / "onnxruntime" run it in ONNX Runtime (workers/nets/onnx_cpu.py; its input
+    axes in `dynamic` free) when that works, else the folded torch module; "torch": the folded
+    torch module."""
+    if runtime not in RUNTIMES:
+        raise ValueError(f"unknown network runtime {runtime!r}; choose from {', '.join(RUNTIMES)}")
     if model.training or next(model.parameters()).device.type != "cpu":
         return model
+    if runtime != "torch":
+        from workers.nets.onnx_cpu import ort_cpu
+
+        fast = ort_cpu(model, example, dynamic, tol)
+        if fast is not None:
+            return fast
+    fast = checked_copy(
+        model, lambda: ChannelsLast(_fold(copy.deepcopy(model)).to(memory_format=torch.channels_last).eval()),
+        [example], tol, "folded torch")
+    return model if fast is None else fast
+
+
+def checked_copy(model: nn.Module, build, inputs: list[torch.Tensor], tol: float, what: str):
+    """build()'s module when it builds and gives model's outputs on every input (to tol x their
+    scale), else None, with the reason logged: a speed-up is never allowed to change an answer."""
     try:
-        fast = ChannelsLast(_fold(copy.deepcopy(model)).to(memory_format=torch.channels_last).eval())
+        fast = build()
         with torch.inference_mode():
-            ok = _close(model(example), fast(example), tol)
-    except Exception as err:  # noqa: BLE001 - never worse than the original
-        log.warning("fast_cpu: keeping %s as it is (%s)", type(model).__name__, err)
-        return model
+            ok = all(_close(model(x), fast(x), tol) for x in inputs)
+    except Exception as err:  # noqa: BLE001 - any failure: the caller keeps what it has
+        log.warning("%s: not used for %s (%s)", what, type(model).__name__, err)
+        return None
     if not ok:
-        log.warning("fast_cpu: keeping %s as it is (outputs differ)", type(model).__name__)
-        return model
-    return fast
+        log.warning("%s: not used for %s (outputs differ)", what, type(model).__name__)
+    return fast if ok else None

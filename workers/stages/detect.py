@@ -89,13 +89,13 @@ def make_detector(settings) -> Detector:
         if settings.detector_refine and method != "grabcut":
             from workers.stages.mask_refine_net import NetMaskRefiner
 
-            refiner = NetMaskRefiner(settings.mask_refiner_weights, device=settings.device)
+            refiner = NetMaskRefiner(settings.mask_refiner_weights, device=settings.device, runtime=settings.net_runtime)
         from workers.stages.mask_edges import EdgeSnap
 
         return NetDetector(settings.detector_weights or default_weights(), device=settings.device,
                            refine_grabcut=settings.detector_refine and method != "net", refiner=refiner,
                            union=method == "union", edge_snap=EdgeSnap() if settings.mask_edge_snap else None,
-                           flip=settings.detector_flip)
+                           flip=settings.detector_flip, runtime=settings.net_runtime)
     if kind == "maskrcnn":
         from workers.stages.detect_maskrcnn import MaskRCNNConfig, MaskRCNNDetector
 

@@ -55,11 +55,13 @@ def default_weights() -> Path:
 class NetDetector:
     def __init__(self, weights: str | Path, device: str = "auto", params: DecodeParams = DecodeParams(),
                  hint_margin: float = 0.5, hint_grabcut: bool = True, refine_grabcut: bool = False, refiner=None,
-                 union: bool = False, edge_snap: EdgeSnap | None = None, flip: bool = False):
+                 union: bool = False, edge_snap: EdgeSnap | None = None, flip: bool = False,
+                 runtime: str = "auto"):
         self.model, self.config = load_network(weights, "segnet", SegNetConfig, SegNet, device)
         self.device = next(self.model.parameters()).device
         example = torch.rand(1, 3, 288, 384, generator=torch.Generator().manual_seed(0)) * 255
-        self.model = fast_cpu(self.model, example)  # BN folded, channels-last: ~2x on the CPU, same outputs
+        # ONNX Runtime (or BN folded, channels-last): 2-4x on the CPU, the same outputs; any photo shape
+        self.model = fast_cpu(self.model, example, runtime=runtime, dynamic={0: "batch", 2: "height", 3: "width"})
         self.params = params
         self.flip = flip  # SegNet's maps averaged with its mirror image's (measured: docs/BENCHMARKS.md)
         self.hint_margin = hint_margin

@@ -77,13 +77,14 @@ def crop_input(rgb: np.ndarray, coarse: np.ndarray, window, size: int) -> np.nda
 class NetMaskRefiner:
     """Detected masks re-segmented by MaskNet; ~ one small forward pass per object."""
 
-    def __init__(self, weights: str | Path | None = None, device: str = "cpu", threshold: float = 0.5):
+    def __init__(self, weights: str | Path | None = None, device: str = "cpu", threshold: float = 0.5,
+                 runtime: str = "auto"):
         weights = Path(weights) if weights else default_weights()
         self.model, self.config = load_network(weights, "masknet", MaskNetConfig, MaskNet, device)
         self.device = next(self.model.parameters()).device
         S = self.config.size
         example = torch.rand(1, 4, S, S, generator=torch.Generator().manual_seed(0)) * torch.tensor([255, 255, 255, 1.0]).view(1, 4, 1, 1)
-        self.model = fast_cpu(self.model, example)
+        self.model = fast_cpu(self.model, example, runtime=runtime, dynamic={0: "batch"})
         self.threshold = threshold
         self.version = f"{self.config.version}-{weights.stem}"
 

@@ -45,11 +45,12 @@ class ViewPrior:
 
 
 class PoseNetStage:
-    def __init__(self, weights: str | Path, device: str = "auto"):
+    def __init__(self, weights: str | Path, device: str = "auto", runtime: str = "auto"):
         self.model, self.config = load_network(weights, "posenet", PoseNetConfig, PoseNet, device)
         self.device = next(self.model.parameters()).device
         n = self.config.input_size
-        self.model = fast_cpu(self.model, torch.rand(1, 3, n, n, generator=torch.Generator().manual_seed(0)) * 255)
+        self.model = fast_cpu(self.model, torch.rand(1, 3, n, n, generator=torch.Generator().manual_seed(0)) * 255,
+                              runtime=runtime, dynamic={0: "batch"})
         self.version = f"{self.config.version}-{self.config.variant}-{Path(weights).stem}"
 
     def predict(self, rgb: np.ndarray, bbox, top_k: int = 4, radius: int = 1, mirror: bool = False,
