@@ -382,12 +382,12 @@ def cmd_train(args) -> int:
 
         ensure_ready()
         out = Path(args.out) if args.out else s.data_dir / "train" / f"posenet-{args.variant}.safetensors"
-        crop = PoseCropParams()
+        crop = PoseCropParams(size=args.crop_size)
         if args.rendered_scenes:
             from workers.training.rendered_scenes import render_scenes
 
             bank = render_scenes(_catalog(), s.data_dir / "train" / "rendered-scenes", args.rendered_scenes)
-            crop = PoseCropParams(rendered_dir=str(bank), rendered_p=args.rendered_p)
+            crop = PoseCropParams(size=args.crop_size, rendered_dir=str(bank), rendered_p=args.rendered_p)
         path = train_pose(_catalog(), out, s.data_dir / "train" / "sprites", params,
                           PoseNetConfig(backbone=args.backbone, variant=args.variant), crop=crop, sprite_params=sprites,
                           resume=not args.no_resume, backbone_weights=args.backbone_weights,
@@ -480,6 +480,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also learn from the objects of N 3D-rendered scenes (rendered once under "
                          "<data dir>/train/rendered-scenes, shared with mask-refiner)")
     tp.add_argument("--rendered-p", type=float, default=0.5, help="share of crops from the rendered scenes")
+    tp.add_argument("--crop-size", type=int, default=128,
+                    help="the network's input side (px); with --init it may differ from the checkpoint's (fine-tuning "
+                         "at a larger crop: the weights carry over)")
     tm = tsub.add_parser("mask-refiner", help="MaskNet, which re-segments each detection from its crop "
                                               "(progress bar, checkpoints, resume)")
     tm.add_argument("--width", type=int, default=16, help="channels of the half-resolution stage (MaskNetConfig.width)")

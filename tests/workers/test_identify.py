@@ -45,7 +45,8 @@ def test_identity_on_real_renders(small_pipeline):
     hits = []
     for cad_id, mv in small_pipeline.cache.models.items():
         small_pipeline.ensure_render_model(cad_id)
-        crops = model_crops(cad_id, mv.category, mv.hull, params)
+        crops = model_crops(cad_id, mv.category, mv.hull, params, small_pipeline.pose_net.config.input_size)
+        assert crops.shape[1:] == (small_pipeline.pose_net.config.input_size,) * 2 + (3,)
         for e in small_pipeline.pose_net.embed(crops):  # mirror-averaged, as predict(mask=...) embeds a detection
             lp = stage.identifier.log_probs(e)
             hits.append(max(lp, key=lp.get) == cad_id)

@@ -358,3 +358,27 @@ def test_proposed_backward_reaches_every_parameter():
     dead = [n for n, p in net.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all()
             or p.grad.abs().sum() == 0]
     assert dead == []
+
+
+def test_warm_start_at_a_larger_input_size_only_where_allowed():
+    """`train pose --init ... --crop-size 160`: the shipped 128 px network continues at 160 px
+    (nothing in its "broadcast" VUF is sized by the input), never into another backbone."""
+    from workers.nets.weights import load_checkpoint
+    from workers.stages.pose_net import default_weights
+    from workers.training.loop import warm_start
+
+    sd, meta = load_checkpoint(default_weights())
+    base = PoseNetConfig.from_dict(meta["config"])
+    assert base.input_size == 128 and base.vuf_expand == "broadcast"
+    larger = PoseNetConfig.from_dict({**meta["config"], "input_size": 160})
+    model = PoseNet(larger)
+    with pytest.raises(ValueError):  # the size is part of the config unless the caller allows it
+        warm_start(model, default_weights(), "posenet", larger)
+    init = warm_start(model, default_weights(), "posenet", larger, may_differ=("input_size",))
+    assert init["file"] == default_weights().name
+    assert all(torch.equal(v, sd[k]) for k, v in model.state_dict().items())
+    out = model.eval()(torch.rand(1, 3, 160, 160) * 255)
+    assert out["azimuth_logits"].shape == (1, 24)
+    other = PoseNetConfig.from_dict({**meta["config"], "input_size": 160, "backbone": "mobilenet_v3_large"})
+    with pytest.raises(ValueError):
+        warm_start(PoseNet(other), default_weights(), "posenet", other, may_differ=("input_size",))

@@ -133,18 +133,18 @@ class UniformBackground:
         return np.full((H, W, 3), MASK_FILL, np.float32)
 
 
-def model_crops(cad_id: str, category: str, hull: np.ndarray, params: IdentityParams,
+def model_crops(cad_id: str, category: str, hull: np.ndarray, params: IdentityParams, size: int,
                 backgrounds=UniformBackground()) -> np.ndarray:
-    """(sprites * crops_per_sprite, S, S, 3) uint8 crops of one model already registered with the
-    process renderer, made as the pose network's training crops are (box jitter, occluders, colour
-    jitter, noise) over `backgrounds` (anything with sample(rng, W, H)); deterministic in
-    (cad_id, params.seed)."""
-    from workers.training.pose_crops import make_pose_crop
+    """(sprites * crops_per_sprite, size, size, 3) uint8 crops of one model already registered with
+    the process renderer, made as the pose network's training crops are (box jitter, occluders,
+    colour jitter, noise) over `backgrounds` (anything with sample(rng, W, H)); deterministic in
+    (cad_id, params.seed). size: the pose network's input side."""
+    from workers.training.pose_crops import PoseCropParams, make_pose_crop
     from workers.training.sprites import SpriteParams, model_rng, render_sprites
 
     sprites = render_sprites(cad_id, category, hull, SpriteParams(per_model=params.sprites, seed=params.seed))
     rng = model_rng(cad_id, params.seed)
-    crops = [make_pose_crop([sprites], [category], backgrounds, rng)[0]
+    crops = [make_pose_crop([sprites], [category], backgrounds, rng, PoseCropParams(size=size))[0]
              for _ in range(len(sprites.hw) * params.crops_per_sprite)]
     return np.stack(crops)
 
@@ -173,7 +173,7 @@ class IdentityStage:
         for cad_id in tqdm(missing, desc="identity bank", unit="model", disable=not progress or len(missing) < 4):
             mv = models[cad_id]
             self.ensure_render_model(cad_id)
-            crops = model_crops(cad_id, mv.category, mv.hull, self.params)
+            crops = model_crops(cad_id, mv.category, mv.hull, self.params, self.pose_net.config.input_size)
             self.bank.save(keys[cad_id], self.pose_net.embed(crops))
         embeddings = {c: e for c, k in keys.items() if (e := self.bank.load(k)) is not None}
         self.identifier = (Identifier.fit(embeddings, self.params.ridge, self.params.bandwidth)

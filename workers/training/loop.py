@@ -33,12 +33,15 @@ class TrainParams:
     threads: int = 2  # torch threads of the training process
 
 
-def warm_start(model: torch.nn.Module, init_weights: str | Path, kind: str, config) -> dict:
+def warm_start(model: torch.nn.Module, init_weights: str | Path, kind: str, config, may_differ: tuple[str, ...] = ()) -> dict:
     """Load a finished checkpoint of the same kind and config into model, to continue from it under
-    a fresh schedule (give the run a new seed so it draws new samples). Returns what the new
-    checkpoint's meta records of it ("init"): the model card's step count is the sum of the chain."""
+    a fresh schedule (give the run a new seed so it draws new samples). may_differ: config fields
+    the checkpoint may have otherwise (a convolutional network's input size: the weights are the
+    same). Returns what the new checkpoint's meta records of it ("init"): the model card's step
+    count is the sum of the chain."""
     sd, meta = load_checkpoint(init_weights)
-    if meta.get("kind") != kind or type(config).from_dict(meta["config"]) != config:
+    theirs = {**meta.get("config", {}), **{k: getattr(config, k) for k in may_differ}}
+    if meta.get("kind") != kind or type(config).from_dict(theirs) != config:
         raise ValueError(f"{init_weights} is not a {kind} checkpoint of this config")
     model.load_state_dict(sd)
     return {"file": Path(init_weights).name, "steps_done": meta.get("steps_done"),

@@ -46,7 +46,9 @@ def train_pose(catalog, out: Path, sprite_dir: Path, params: TrainParams, net: P
     model = PoseNet(net)
     if backbone_weights:
         load_backbone(model, backbone_weights)
-    init = warm_start(model, init_weights, "posenet", net) if init_weights else None
+    # the input size may change on a warm start when nothing is sized by it ("broadcast" VUF): fine-tuning at a larger crop
+    may_differ = ("input_size",) if net.vuf_expand == "broadcast" else ()
+    init = warm_start(model, init_weights, "posenet", net, may_differ) if init_weights else None
     weights = PoseLossWeights.for_variant(net.variant)
 
     def loss(m, batch):
