@@ -5,6 +5,7 @@ Every variable is prefixed CADPOSE_ except REDIS_URL.
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import Literal
 from pathlib import Path
 
 from pydantic import AliasChoices, Field
@@ -35,7 +36,7 @@ class Settings(BaseSettings):
     # Default catalog seeded into an empty data dir.
     seed_default_catalog: bool = True
     device: str = Field(default="auto", description="auto | cpu | cuda")
-    net_runtime: str = Field(
+    net_runtime: Literal["auto", "onnxruntime", "torch"] = Field(
         default="auto", description="the networks on the CPU: auto / onnxruntime (traced at load and run by ONNX "
                                     "Runtime, 2-3x faster, checked against torch; torch if that fails) | torch")
     # Detection (workers/stages/detect.py).

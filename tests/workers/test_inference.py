@@ -120,3 +120,15 @@ def test_onnxruntime_falls_back_to_the_folded_torch_module():
     assert onnx_cpu.ort_cpu(_ShapeBaked().eval(), x, {0: "b", 2: "h", 3: "w"}) is None
     with pytest.raises(ValueError, match="runtime"):
         fast_cpu(m, x, runtime="tensorrt")
+
+
+def test_an_unknown_runtime_setting_is_refused_at_start(monkeypatch):
+    from pydantic import ValidationError
+
+    from app.settings import Settings
+
+    monkeypatch.setenv("CADPOSE_NET_RUNTIME", "torch")
+    assert Settings().net_runtime == "torch"
+    monkeypatch.setenv("CADPOSE_NET_RUNTIME", "tensorrt")
+    with pytest.raises(ValidationError, match="net_runtime"):
+        Settings()

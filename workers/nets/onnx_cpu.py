@@ -25,7 +25,7 @@ import torch.nn as nn
 
 log = logging.getLogger(__name__)
 
-_graphs: dict[str, tuple[bytes, list[str]]] = {}  # digest of (weights, input spec) -> (ONNX graph, output names)
+_graphs: dict[str, tuple[bytes, list[str], bool]] = {}  # digest of (weights, input spec) -> (graph, output names, dict?)
 
 
 def available() -> bool:
@@ -41,7 +41,8 @@ def _digest(model: nn.Module, example: torch.Tensor, dynamic: dict[int, str]) ->
     return h.hexdigest()
 
 
-def _export(model: nn.Module, example: torch.Tensor, dynamic: dict[int, str]) -> tuple[bytes, list[str]]:
+def _export(model: nn.Module, example: torch.Tensor, dynamic: dict[int, str]) -> tuple[bytes, list[str], bool]:
+    """-> (serialised graph, its output names, whether the module returns a dict of them)."""
     with torch.no_grad():
         out = model(example)
     names = list(out) if isinstance(out, dict) else ["output"]  # the exporter names outputs in return order
@@ -51,7 +52,7 @@ def _export(model: nn.Module, example: torch.Tensor, dynamic: dict[int, str]) ->
         torch.onnx.export(model, (example,), buf, input_names=["input"], output_names=names,
                           dynamic_axes={"input": dynamic, **{n: dict(dynamic) for n in names}} if dynamic else None,
                           dynamo=False, opset_version=17)
-    return buf.getvalue(), names
+    return buf.getvalue(), names, isinstance(out, dict)
 
 
 def _resized(example: torch.Tensor, dynamic: dict[int, str]) -> torch.Tensor:
@@ -105,9 +106,7 @@ def ort_cpu(model: nn.Module, example: torch.Tensor, dynamic: dict[int, str] | N
         key = _digest(model, example, dynamic)
         if key not in _graphs:
             _graphs[key] = _export(model, example, dynamic)
-        graph, names = _graphs[key]
-        with torch.no_grad():
-            as_dict = isinstance(model(example), dict)
+        graph, names, as_dict = _graphs[key]
         session = ort.InferenceSession(graph, session_options(torch.get_num_threads()),
                                        providers=["CPUExecutionProvider"])
         return OrtModule(session, names, as_dict)
