@@ -236,7 +236,8 @@ def cmd_bench(args) -> int:
         from workers.stages.detect import make_detector
 
         s = _settings().model_copy(update={"detector": args.detector, "detector_weights": args.weights})
-        evaluate_detector(Path(args.set), make_detector(s), limit=args.limit, hint=not args.no_hint)
+        evaluate_detector(Path(args.set), make_detector(s), limit=args.limit, hint=not args.no_hint,
+                          misses=args.misses)
     elif args.action == "masks":
         from workers.bench.mask_eval import evaluate_masks
 
@@ -530,6 +531,7 @@ def build_parser() -> argparse.ArgumentParser:
     bd.add_argument("--weights", help="weights file (default: the shipped one for net)")
     bd.add_argument("--limit", type=int)
     bd.add_argument("--no-hint", action="store_true", help="skip the client-bbox pass")
+    bd.add_argument("--misses", action="store_true", help="also count why each missed object was missed")
     bi = bsub.add_parser("identity", help="identity cue alone: which model the masked crop's embedding names")
     bi.add_argument("--set", default="out/bench/default")
     bi.add_argument("--limit", type=int)

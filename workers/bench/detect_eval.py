@@ -5,7 +5,7 @@ first), median mask IoU over GT objects (0 for a missed object) and over detecte
 accuracy of the matched detections (detectors that name one),
 false positives on the object-free images, detect() latency p50/p95 (ms, full image as given),
 and the hint_bbox path: median mask IoU when the GT bbox, enlarged by 5 % about its centre, is
-given as the hint.
+given as the hint. With misses=True, why each missed object was missed (workers.bench.detect_misses).
 """
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from workers.bench.detect_misses import count_misses, miss_kind
 from workers.bench.make import load_test_set
 from workers.stages.detect import box_iou, mask_iou  # noqa: F401  (re-exported: tests and detect_fit use them from here)
 
@@ -51,7 +52,7 @@ def match_detections(preds, objects) -> list[tuple[int, int, float]]:
 
 
 def evaluate_detector(test_set_dir, detector=None, limit: int | None = None, max_objects: int | None = None,
-                      hint: bool = True, verbose: bool = True, per_image: bool = False) -> dict:
+                      hint: bool = True, verbose: bool = True, per_image: bool = False, misses: bool = False) -> dict:
     """Run detector.detect() over the set; print and return the metrics (see module docstring).
     detector: anything with the Detector interface (default: the classical one); max_objects
     defaults to the number of GT objects the set can hold (3 for multi-object sets, else 1)."""
@@ -62,7 +63,7 @@ def evaluate_detector(test_set_dir, detector=None, limit: int | None = None, max
     if max_objects is None:
         max_objects = max([len(r["objects"]) for r in records] + [1])
     tp = n_pred = n_gt = fp_empty = n_empty = cat_ok = cat_n = 0
-    ious, ious_det, hint_ious, lat, hint_lat, rows = [], [], [], [], [], []
+    ious, ious_det, hint_ious, lat, hint_lat, rows, kinds = [], [], [], [], [], [], []
     detector.detect(np.zeros((240, 320, 3), np.uint8) + 128)  # warm-up (lazy init)
     for r in records:
         rgb = cv2.cvtColor(cv2.imread(str(r["path"])), cv2.COLOR_BGR2RGB)
@@ -91,6 +92,7 @@ def evaluate_detector(test_set_dir, detector=None, limit: int | None = None, max
                     cat_ok += preds[k].category == o["category"]
             else:
                 ious.append(0.0)
+                kinds.append(miss_kind([p.bbox for p in preds], r["objects"], g))
             if hint:
                 t = time.perf_counter()
                 hp = detector.detect(rgb, hint_bbox=enlarge(o["bbox"]))
@@ -112,6 +114,8 @@ def evaluate_detector(test_set_dir, detector=None, limit: int | None = None, max
         res.update(hint_mask_iou_median=float(np.median(hint_ious)) if hint_ious else 0.0,
                    hint_mask_iou_mean=float(np.mean(hint_ious)) if hint_ious else 0.0,
                    hint_latency_ms_p50=float(np.percentile(hint_lat, 50)) if hint_lat else 0.0)
+    if misses:
+        res["misses"] = count_misses(kinds)
     if verbose:
         print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in res.items()}, indent=1))
     if per_image:

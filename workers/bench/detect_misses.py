@@ -1,0 +1,53 @@
+"""Why a true object was missed (no prediction at box IoU >= 0.5 matched to it), from the boxes.
+
+The prediction overlapping the object most decides the kind:
+
+* "not proposed": nothing overlaps it (box IoU < 0.1);
+* "merged with a neighbour (same / other category)": the prediction holds most of the object's box
+  and most of another true object's box: two objects came out as one instance;
+* "too large": it holds the object and more, but no other true object (background, an occluder);
+* "part of it": it lies mostly inside the object's box, which it covers less than 2/3 of by area;
+* "shifted": the rest (overlapping, offset or of another shape).
+"""
+from __future__ import annotations
+
+from collections import Counter
+
+from workers.stages.detect import box_iou
+
+KINDS = ("not proposed", "merged with a neighbour (same category)", "merged with a neighbour (other category)",
+         "too large", "part of it", "shifted")
+
+
+def _area(b) -> float:
+    return max(0.0, b[2] - b[0]) * max(0.0, b[3] - b[1])
+
+
+def _inter(a, b) -> float:
+    return _area((max(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), min(a[3], b[3])))
+
+
+def miss_kind(pred_boxes: list, objects: list[dict], g: int) -> str:
+    """Kind of miss of objects[g] (dicts with "bbox", "category") among the predicted boxes."""
+    box = objects[g]["bbox"]
+    ious = [box_iou(p, box) for p in pred_boxes]
+    if not ious or max(ious) < 0.1:
+        return "not proposed"
+    p = pred_boxes[max(range(len(ious)), key=ious.__getitem__)]
+    cover = _inter(p, box) / max(_area(box), 1e-9)  # share of the object's box inside the prediction
+    inside = _inter(p, box) / max(_area(p), 1e-9)  # share of the prediction inside the object's box
+    if cover >= 0.7 and _area(p) >= 1.5 * _area(box):
+        held = [o for k, o in enumerate(objects) if k != g and _inter(p, o["bbox"]) >= 0.5 * _area(o["bbox"])]
+        if not held:
+            return "too large"
+        same = any(o.get("category") == objects[g].get("category") for o in held)
+        return f"merged with a neighbour ({'same' if same else 'other'} category)"
+    if inside >= 0.7 and _area(p) < 2 / 3 * _area(box):
+        return "part of it"
+    return "shifted"
+
+
+def count_misses(kinds: list[str]) -> dict[str, int]:
+    """Counts in KINDS order (zeros kept, so two runs line up)."""
+    c = Counter(kinds)
+    return {k: c.get(k, 0) for k in KINDS}
