@@ -361,24 +361,25 @@ def test_proposed_backward_reaches_every_parameter():
 
 
 def test_warm_start_at_a_larger_input_size_only_where_allowed():
-    """`train pose --init ... --crop-size 160`: the shipped 128 px network continues at 160 px
+    """`train pose --init ... --crop-size 160`: the shipped 128 px network (v4) continues at 160 px
     (nothing in its "broadcast" VUF is sized by the input), never into another backbone."""
     from workers.nets.weights import load_checkpoint
-    from workers.stages.pose_net import default_weights
+    from workers.stages.pose_net import SHIPPED_DIR
     from workers.training.loop import warm_start
 
-    sd, meta = load_checkpoint(default_weights())
+    v4 = SHIPPED_DIR / "posenet-v4.safetensors"
+    sd, meta = load_checkpoint(v4)
     base = PoseNetConfig.from_dict(meta["config"])
     assert base.input_size == 128 and base.vuf_expand == "broadcast"
     larger = PoseNetConfig.from_dict({**meta["config"], "input_size": 160})
     model = PoseNet(larger)
     with pytest.raises(ValueError):  # the size is part of the config unless the caller allows it
-        warm_start(model, default_weights(), "posenet", larger)
-    init = warm_start(model, default_weights(), "posenet", larger, may_differ=("input_size",))
-    assert init["file"] == default_weights().name
+        warm_start(model, v4, "posenet", larger)
+    init = warm_start(model, v4, "posenet", larger, may_differ=("input_size",))
+    assert init["file"] == v4.name
     assert all(torch.equal(v, sd[k]) for k, v in model.state_dict().items())
     out = model.eval()(torch.rand(1, 3, 160, 160) * 255)
     assert out["azimuth_logits"].shape == (1, 24)
     other = PoseNetConfig.from_dict({**meta["config"], "input_size": 160, "backbone": "mobilenet_v3_large"})
     with pytest.raises(ValueError):
-        warm_start(PoseNet(other), default_weights(), "posenet", other, may_differ=("input_size",))
+        warm_start(PoseNet(other), v4, "posenet", other, may_differ=("input_size",))

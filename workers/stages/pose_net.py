@@ -32,7 +32,7 @@ def masked_crop(crop: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
 
 def default_weights() -> Path:
-    return SHIPPED_DIR / "posenet-v4.safetensors"
+    return SHIPPED_DIR / "posenet-v7.safetensors"
 
 
 @dataclass(frozen=True)
