@@ -30,7 +30,7 @@ class PipelineConfig:
     # rotation network prior (workers/stages/pose_net.py)
     pose_net: bool = True  # run the rotation network when its weights are present (category + view prior)
     pose_prior: bool = True  # ... and search only its top bins when it is confident
-    pose_net_mirror: bool = False  # average the network over the crop and its mirror image (posenet.mirror_average)
+    pose_net_mirror: bool = True  # average the network over the crop and its mirror image (posenet.mirror_average; measured with v7)
     prior_top_bins: int = 4  # (azimuth, elevation) bins taken from the network ...
     prior_radius: int = 1  # ... each with its neighbours within this many bins
     prior_min_mass: float = 0.2  # top bins holding less probability than this: full search (0.5 / 0.2 / 0.0 measured)
