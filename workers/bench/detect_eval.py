@@ -92,7 +92,8 @@ def evaluate_detector(test_set_dir, detector=None, limit: int | None = None, max
                     cat_ok += preds[k].category == o["category"]
             else:
                 ious.append(0.0)
-                kinds.append(miss_kind([p.bbox for p in preds], r["objects"], g))
+                if misses:
+                    kinds.append(miss_kind([p.bbox for p in preds], r["objects"], g))
             if hint:
                 t = time.perf_counter()
                 hp = detector.detect(rgb, hint_bbox=enlarge(o["bbox"]))

@@ -13,18 +13,10 @@ from __future__ import annotations
 
 from collections import Counter
 
-from workers.stages.detect import box_iou
+from workers.stages.detect import box_area, box_intersection, box_iou
 
 KINDS = ("not proposed", "merged with a neighbour (same category)", "merged with a neighbour (other category)",
          "too large", "part of it", "shifted")
-
-
-def _area(b) -> float:
-    return max(0.0, b[2] - b[0]) * max(0.0, b[3] - b[1])
-
-
-def _inter(a, b) -> float:
-    return _area((max(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), min(a[3], b[3])))
 
 
 def miss_kind(pred_boxes: list, objects: list[dict], g: int) -> str:
@@ -34,15 +26,15 @@ def miss_kind(pred_boxes: list, objects: list[dict], g: int) -> str:
     if not ious or max(ious) < 0.1:
         return "not proposed"
     p = pred_boxes[max(range(len(ious)), key=ious.__getitem__)]
-    cover = _inter(p, box) / max(_area(box), 1e-9)  # share of the object's box inside the prediction
-    inside = _inter(p, box) / max(_area(p), 1e-9)  # share of the prediction inside the object's box
-    if cover >= 0.7 and _area(p) >= 1.5 * _area(box):
-        held = [o for k, o in enumerate(objects) if k != g and _inter(p, o["bbox"]) >= 0.5 * _area(o["bbox"])]
+    cover = box_intersection(p, box) / max(box_area(box), 1e-9)  # share of the object's box inside the prediction
+    inside = box_intersection(p, box) / max(box_area(p), 1e-9)  # share of the prediction inside the object's box
+    if cover >= 0.7 and box_area(p) >= 1.5 * box_area(box):
+        held = [o for k, o in enumerate(objects) if k != g and box_intersection(p, o["bbox"]) >= 0.5 * box_area(o["bbox"])]
         if not held:
             return "too large"
         same = any(o.get("category") == objects[g].get("category") for o in held)
         return f"merged with a neighbour ({'same' if same else 'other'} category)"
-    if inside >= 0.7 and _area(p) < 2 / 3 * _area(box):
+    if inside >= 0.7 and box_area(p) < 2 / 3 * box_area(box):
         return "part of it"
     return "shifted"
 

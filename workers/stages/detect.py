@@ -65,11 +65,21 @@ def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.count_nonzero(a & b) / union) if union else 0.0
 
 
+def box_area(b) -> float:
+    """Area of an [x0, y0, x1, y1] box (0 when it is empty)."""
+    return max(0.0, b[2] - b[0]) * max(0.0, b[3] - b[1])
+
+
+def box_intersection(a, b) -> float:
+    """Area two [x0, y0, x1, y1] boxes share."""
+    return box_area((max(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), min(a[3], b[3])))
+
+
 def box_iou(a, b) -> float:
     """IoU of two [x0, y0, x1, y1] boxes (pixel-edge coordinates)."""
-    iw, ih = max(0.0, min(a[2], b[2]) - max(a[0], b[0])), max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    u = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - iw * ih
-    return float(iw * ih / u) if u > 0 else 0.0
+    inter = box_intersection(a, b)
+    u = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return float(inter / u) if u > 0 else 0.0
 
 
 def make_detector(settings) -> Detector:
