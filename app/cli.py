@@ -252,6 +252,11 @@ def cmd_bench(args) -> int:
             raise SystemExit("bench identity measures the identity cue: it needs the rotation network and identity=true")
         res = evaluate_identity(Path(args.set), pipeline, limit=args.limit)
         print(identity_table(res, len(pipeline.identity.identifier.cad_ids)))
+    elif args.action == "search":
+        from workers.bench.search_eval import evaluate_search, search_table
+
+        print(search_table(evaluate_search(Path(args.set), _bench_pipeline(args.config), limit=args.limit,
+                                           repeats=args.repeats)))
     elif args.action == "multi":
         from workers.bench.multi_eval import evaluate_multi, multi_tables
 
@@ -536,6 +541,11 @@ def build_parser() -> argparse.ArgumentParser:
     bi.add_argument("--set", default="out/bench/default")
     bi.add_argument("--limit", type=int)
     bi.add_argument("--config", nargs="*", default=[], metavar="FIELD=JSON", help="PipelineConfig overrides (workers/config.py)")
+    bs = bsub.add_parser("search", help="rotation search alone on true masks: full vs the network's prior (ms, Acc30)")
+    bs.add_argument("--set", default="out/bench/default")
+    bs.add_argument("--limit", type=int)
+    bs.add_argument("--repeats", type=int, default=3, help="time each search this many times, keep the fastest")
+    bs.add_argument("--config", nargs="*", default=[], metavar="FIELD=JSON", help="PipelineConfig overrides (workers/config.py)")
     bm = bsub.add_parser("multi", help="end to end on photos with several objects: found, model, pose per object")
     bm.add_argument("--set", default="out/bench/multi")
     bm.add_argument("--limit", type=int)

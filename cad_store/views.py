@@ -8,6 +8,8 @@ Pixel convention: OpenCV (pixel (0, 0) = centre of the top-left pixel).
 """
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 
@@ -40,22 +42,26 @@ def bbox_crop(img: np.ndarray, bbox, size: int, margin: float = BBOX_MARGIN) -> 
 
 def silhouette_frame(mask: np.ndarray) -> tuple[np.ndarray, float]:
     """(H, W) bool -> (centroid (2,) pixels, enclosing radius about it in pixels)."""
-    ys, xs = np.nonzero(mask)
-    c = np.array([xs.mean(), ys.mean()])
-    r = float(np.sqrt(((xs - c[0]) ** 2 + (ys - c[1]) ** 2).max())) + 0.7
+    # The farthest pixel from any point is a vertex of the pixels' convex hull, and the outer
+    # contours' points span that hull: the same radius as over every pixel, at half the cost.
+    m = np.ascontiguousarray(mask, dtype=np.uint8)
+    mo = cv2.moments(m, binaryImage=True)
+    c = np.array([mo["m10"] / mo["m00"], mo["m01"] / mo["m00"]])
+    contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    hull = cv2.convexHull(np.concatenate(contours)).reshape(-1, 2)
+    r = float(np.sqrt(((hull - c) ** 2).sum(axis=1).max())) + 0.7
     return c, r
 
 
 def silhouette_affine(centroid, radius: float, size: int, angle_deg: float = 0.0) -> np.ndarray:
     """(2, 3) affine: source pixels -> size x size crop; the crop is the source rotated by
     Rz(angle) about the centroid (image x right, y down: positive = clockwise on screen)."""
+    # written out in scalars: the search builds dozens of these per object
     s = SIL_FILL * size / radius
-    t = np.deg2rad(angle_deg)
-    c, sn = np.cos(t), np.sin(t)
-    A = s * np.array([[c, -sn], [sn, c]])
-    centre = np.array([(size - 1) / 2.0, (size - 1) / 2.0])
-    b = centre - A @ np.asarray(centroid, float)
-    return np.hstack([A, b[:, None]])
+    t = math.radians(angle_deg)
+    c, sn = s * math.cos(t), s * math.sin(t)
+    h, (x, y) = (size - 1) / 2.0, (float(centroid[0]), float(centroid[1]))
+    return np.array([[c, -sn, h - (c * x - sn * y)], [sn, c, h - (sn * x + c * y)]])
 
 
 def warp(img: np.ndarray, M: np.ndarray, size: int, interp=cv2.INTER_LINEAR) -> np.ndarray:
@@ -87,9 +93,14 @@ class SilhouetteQuery:
             m = cv2.resize(m, None, fx=k, fy=k, interpolation=cv2.INTER_AREA)
             c, r = (c + 0.5) * k - 0.5, r * k
         self.small, self.centroid, self.radius, self.size = m, c, r, size
+        self._done: dict[float, np.ndarray] = {}  # angle -> descriptor: searches ask for the same angles again
 
     def at(self, angles_deg) -> np.ndarray:
-        return np.stack(
-            [warp(self.small, silhouette_affine(self.centroid, self.radius, self.size, a), self.size).reshape(-1)
-             for a in angles_deg]
-        )
+        rows = []
+        for a in angles_deg:
+            key = round(float(a), 6)
+            if key not in self._done:
+                M = silhouette_affine(self.centroid, self.radius, self.size, key)
+                self._done[key] = warp(self.small, M, self.size).reshape(-1)
+            rows.append(self._done[key])
+        return np.stack(rows)

@@ -59,6 +59,33 @@ def test_pose_stage_with_a_view_prior_searches_only_its_views(env):
     assert all(h.view not in views for h in estimate_rotation(scene.mask, cache, cache.categories(), DEFAULT_CONFIG, wrong))
 
 
+def test_prior_search_scores_its_views_as_the_full_search_does(env):
+    """The prior compares only its views (a gather of the templates): each hypothesis it returns
+    carries the IoU the full search gives that model, view and angle."""
+    from dataclasses import replace
+
+    from cad_store import bins
+    from workers.stages.pose import silhouette_index
+    from workers.stages.pose_net import ViewPrior
+
+    catalog, cache, by_name = env
+    name, a, e, i = CASES[1]
+    scene = render_scene(catalog, by_name[name], a, e, i)
+    cats = cache.categories()
+    prior = ViewPrior(angles=(a, e, i), views=tuple(bins.neighbours(view_of(a, e), 1)), mass=0.9, category_probs=None)
+    coarse_only = replace(DEFAULT_CONFIG, refine_top=0)  # coarse angles: no fine in-plane step after the search
+    hyps = estimate_rotation(scene.mask, cache, cats, coarse_only, prior)
+    index = silhouette_index(cache, cats)
+    from cad_store.views import SilhouetteQuery
+
+    query = SilhouetteQuery(scene.mask, index.size)
+    assert len(hyps) > 3
+    for h in hyps:
+        flat = [m.cad_id for m in index.models].index(h.cad_id) * bins.N_VIEWS + h.view
+        full = index.iou(query.at([-h.inplane]))[0, flat]
+        assert h.iou == pytest.approx(float(full), abs=1e-5)
+
+
 @pytest.mark.parametrize("name,a,e,i", CASES)
 def test_retrieve_ranks_the_true_model_first(env, name, a, e, i):
     catalog, cache, by_name = env

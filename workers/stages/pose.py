@@ -3,7 +3,8 @@
 The object's mask, normalised in a rotation-covariant frame (cad_store/views.py), is compared by
 IoU against the cached silhouettes of the candidate models' views, with the query rotated over
 in-plane angles. With the rotation network's prior (workers/stages/pose_net.py) only its views,
-near its in-plane angle, are searched; without it, all 288. Returns ranked hypotheses; the
+near its in-plane angle, are compared (about 1/8 of the views at 5 of 24 angles);
+without it, all 288 at every angle. Returns ranked hypotheses; the
 retrieve stage disambiguates them with local features.
 """
 from __future__ import annotations
@@ -48,10 +49,12 @@ class SilhouetteIndex:
             self.T = np.zeros((0, self.size * self.size), np.float32)
         self.area = self.T.sum(axis=1)
 
-    def iou(self, Q: np.ndarray) -> np.ndarray:
-        """Q (A, S*S) query descriptors -> (A, N) soft IoU with every template."""
-        inter = Q @ self.T.T
-        union = Q.sum(axis=1, keepdims=True) + self.area[None, :] - inter
+    def iou(self, Q: np.ndarray, cols: np.ndarray | None = None) -> np.ndarray:
+        """Q (A, S*S) query descriptors -> (A, N) soft IoU with every template, or (A, len(cols))
+        with the templates cols only."""
+        T, area = (self.T, self.area) if cols is None else (self.T[cols], self.area[cols])
+        inter = Q @ T.T
+        union = Q.sum(axis=1, keepdims=True) + area[None, :] - inter
         return inter / np.maximum(union, 1e-6)
 
     def split(self, flat: int) -> tuple[int, int]:
@@ -105,46 +108,47 @@ def estimate_rotation(
         coarse = coarse[np.abs(coarse) <= rng + 1e-9]
     query = SilhouetteQuery(mask, index.size)
     Q = query.at(-coarse)
-    ious = index.iou(Q)  # (A, N)
-    if prior is not None:  # views outside the prior never win (the matmul is cheap next to the rest)
-        allowed = np.zeros(bins.N_VIEWS, bool)
-        allowed[list(prior.views)] = True
-        ious[:, ~np.tile(allowed, len(index.models))] = -1.0
-    best_angle = ious.argmax(axis=0)
-    best = ious.max(axis=0)
-    # refine the in-plane angle of the top (model, view) pairs
-    top = np.argsort(-best)[: config.refine_top]
+    if prior is None:
+        ious = index.iou(Q)  # (A, N)
+        best_angle, best = ious.argmax(axis=0), ious.max(axis=0)
+    else:  # only the prior's views are compared; the others never win (-1)
+        cols = (np.arange(len(index.models))[:, None] * bins.N_VIEWS + np.asarray(prior.views)[None, :]).ravel()
+        ious = index.iou(Q, cols)
+        best_angle, best = np.zeros(len(index.area), np.int64), np.full(len(index.area), -1.0, np.float32)
+        best_angle[cols], best[cols] = ious.argmax(axis=0), ious.max(axis=0)
+    # refine the in-plane angle of the top (model, view) pairs: every fine angle any of them
+    # needs is warped once, and all are scored in one product
+    top = [int(f) for f in np.argsort(-best)[: config.refine_top] if best[f] >= 0]
     fine_offsets = np.arange(-step / 2, step / 2 + 1e-9, config.fine_inplane_step)
     out: dict[int, RotationHypothesis] = {}
-    for flat in top:
-        if best[flat] < 0:
-            continue
-        angles = coarse[best_angle[flat]] + fine_offsets
-        q = query.at(-angles)
-        scores = _iou_one(q, index, flat)
-        j = int(scores.argmax())
-        mi, view = index.split(int(flat))
-        m = index.models[mi]
-        out[int(flat)] = RotationHypothesis(m.cad_id, m.category, view, _wrap(angles[j]), float(scores[j]))
+    if top:
+        angles = coarse[best_angle[top]][:, None] + fine_offsets[None, :]  # (k, F)
+        uniq, inv = np.unique(angles, return_inverse=True)
+        Qf = query.at(-uniq)  # (U, S*S)
+        inter = Qf @ index.T[top].T  # (U, k)
+        fine = inter / np.maximum(Qf.sum(axis=1)[:, None] + index.area[top][None, :] - inter, 1e-6)
+        scores = fine[inv.reshape(angles.shape), np.arange(len(top))[:, None]]  # (k, F)
+        for t, flat in enumerate(top):
+            j = int(scores[t].argmax())
+            mi, view = index.split(flat)
+            m = index.models[mi]
+            out[flat] = RotationHypothesis(m.cad_id, m.category, view, _wrap(angles[t, j]), float(scores[t, j]))
     # the rest at coarse resolution: the next best overall, and every model's own best views
     # (the retrieve stage checks those with local features to decide the category)
-    rest = list(np.argsort(-best)[config.refine_top : config.refine_top * 20])
-    per_model = best.reshape(len(index.models), bins.N_VIEWS)
-    for mi in range(len(index.models)):
-        rest += [mi * bins.N_VIEWS + int(v) for v in np.argsort(-per_model[mi])[: config.own_views]]
-    for flat in rest:
-        if int(flat) in out or best[flat] < 0:  # < 0: outside the prior's views
+    # (as arrays, then plain lists: this loop makes ~170 hypotheses an object)
+    n_models = len(index.models)
+    own = np.argsort(-best.reshape(n_models, bins.N_VIEWS), axis=1)[:, : config.own_views]
+    rest = np.concatenate([np.argsort(-best)[config.refine_top : config.refine_top * 20],
+                           (np.arange(n_models)[:, None] * bins.N_VIEWS + own).ravel()])
+    rest = rest[best[rest] >= 0]  # < 0: outside the prior's views
+    inplane = (coarse[best_angle[rest]] + 180.0) % 360.0 - 180.0  # _wrap, for all at once
+    for flat, a, score in zip(rest.tolist(), inplane.tolist(), best[rest].tolist()):
+        if flat in out:
             continue
-        mi, view = index.split(int(flat))
+        mi, view = divmod(flat, bins.N_VIEWS)
         m = index.models[mi]
-        out[int(flat)] = RotationHypothesis(m.cad_id, m.category, view, _wrap(coarse[best_angle[flat]]), float(best[flat]))
+        out[flat] = RotationHypothesis(m.cad_id, m.category, view, a, score)
     return sorted(out.values(), key=lambda h: -h.iou)
-
-
-def _iou_one(Q: np.ndarray, index: SilhouetteIndex, flat: int) -> np.ndarray:
-    t = index.T[flat]
-    inter = Q @ t
-    return inter / np.maximum(Q.sum(axis=1) + index.area[flat] - inter, 1e-6)
 
 
 def _wrap(angle: float) -> float:
