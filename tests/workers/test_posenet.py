@@ -383,3 +383,18 @@ def test_warm_start_at_a_larger_input_size_only_where_allowed():
     other = PoseNetConfig.from_dict({**meta["config"], "input_size": 160, "backbone": "mobilenet_v3_large"})
     with pytest.raises(ValueError):
         warm_start(PoseNet(other), v4, "posenet", other, may_differ=("input_size",))
+
+
+def test_gpu_bench_steps_run_and_learn_on_the_cpu():
+    """`cadpose bench gpu` cannot run here (no CUDA); its measuring code takes any device, so the
+    same training step (proposed losses, mixed precision, optimiser) and inference run on the CPU:
+    the loss on one repeated batch must fall and every timing must be there."""
+    from workers.bench.gpu_pose import gpu_pose_bench, measure
+
+    torch.manual_seed(0)
+    res = measure("mobilenet_v3_small", 64, device="cpu", iters=6, batch=4)
+    first, last = res["loss_first_last"]
+    assert last < first
+    assert res["train_img_per_s_b4"] > 0 and res["infer_ms_b1"] > 0 and res["infer_ms_b4"] > 0
+    if not torch.cuda.is_available():
+        assert gpu_pose_bench() == []  # says so and measures nothing

@@ -1,7 +1,11 @@
 """`cadpose bench gpu`: the rotation network's training throughput and inference latency on CUDA
-(batch 1 and 64, fp16 autocast), for the paper's ResNet50 and the shipped MobileNetV3 variant.
-Synthetic inputs: this measures the network, not the data pipeline. Prints one JSON line per
-configuration; on a machine without CUDA it says so and measures nothing.
+(batch 1 and 64, fp16 autocast), for the paper's ResNet50 at 224 px and the shipped MobileNetV3
+variant at its 192 px crop. Synthetic inputs: this measures the network, not the data pipeline.
+Prints one JSON line per configuration; on a machine without CUDA it says so and measures nothing.
+
+measure() takes any device, so the same steps (the proposed variant's losses, mixed precision,
+the optimiser step) are exercised on the CPU by the tests: autocast in bfloat16 there, fp16 with
+a gradient scaler on CUDA.
 """
 from __future__ import annotations
 
@@ -13,61 +17,80 @@ import torch
 from workers.nets.pose_losses import PoseLossWeights, pose_loss
 from workers.nets.posenet import PoseNet, PoseNetConfig
 
-
-def _sync():
-    torch.cuda.synchronize()
+CONFIGS = (("resnet50", 224), ("mobilenet_v3_small", 192))
 
 
-def _time(fn, iters: int) -> float:
-    for _ in range(3):
+def _sync(dev: torch.device):
+    if dev.type == "cuda":
+        torch.cuda.synchronize()
+
+
+def _time(fn, iters: int, dev: torch.device) -> float:
+    for _ in range(min(3, iters)):
         fn()
-    _sync()
+    _sync(dev)
     t = time.perf_counter()
     for _ in range(iters):
         fn()
-    _sync()
+    _sync(dev)
     return (time.perf_counter() - t) / iters
 
 
-def gpu_pose_bench(backbones=("resnet50", "mobilenet_v3_small"), size: int = 128, iters: int = 20) -> list[dict]:
+def measure(backbone: str, size: int, device: str = "cuda", iters: int = 20, batch: int = 64) -> dict:
+    """Training img/s at `batch` and inference ms at batch 1 and `batch`, mixed precision."""
+    dev = torch.device(device)
+    cuda = dev.type == "cuda"
+    half = torch.float16 if cuda else torch.bfloat16
+    cfg = PoseNetConfig(backbone=backbone, variant="proposed", input_size=size, categories=tuple("abcdefghij"))
+    model = PoseNet(cfg).to(dev)
+    weights = PoseLossWeights.for_variant("proposed")
+    opt = torch.optim.AdamW(model.parameters(), 1e-3)
+    scaler = torch.amp.GradScaler(dev.type, enabled=cuda)
+    g = torch.Generator(device=dev).manual_seed(0)
+    x = torch.rand(batch, 3, size, size, device=dev, generator=g) * 255
+    target = {k: torch.rand(batch, device=dev, generator=g) * r - o for k, (r, o) in
+              {"azimuth": (360, 0), "elevation": (120, 30), "inplane": (40, 20)}.items()}
+    target["category"] = torch.randint(0, 10, (batch,), device=dev, generator=g)
+    losses = []
+
+    def step():
+        with torch.autocast(dev.type, dtype=half):
+            loss = pose_loss(model(x), target, weights)["total"]
+        opt.zero_grad(set_to_none=True)
+        scaler.scale(loss).backward()
+        scaler.step(opt)
+        scaler.update()
+        losses.append(float(loss.detach()))
+
+    if cuda:
+        torch.cuda.reset_peak_memory_stats()
+    model.train()
+    t_train = _time(step, iters, dev)
+    model.eval()
+    res = {"backbone": backbone, "input": size,
+           "device": torch.cuda.get_device_name(dev) if cuda else "cpu",
+           f"train_img_per_s_b{batch}": round(batch / t_train, 1),
+           "loss_first_last": [round(losses[0], 3), round(losses[-1], 3)]}
+    for b in (1, batch):
+        xb = x[:b]
+
+        def infer():
+            with torch.inference_mode(), torch.autocast(dev.type, dtype=half):
+                model(xb)
+
+        res[f"infer_ms_b{b}"] = round(_time(infer, iters, dev) * 1000, 3)
+    if cuda:
+        res["max_mem_mb"] = round(torch.cuda.max_memory_allocated(dev) / 2**20, 1)
+    return res
+
+
+def gpu_pose_bench(configs=CONFIGS, iters: int = 20) -> list[dict]:
     if not torch.cuda.is_available():
         print(json.dumps({"cuda": False, "note": "no CUDA device: nothing measured"}))
         return []
-    dev = torch.device("cuda")
     out = []
-    for bb in backbones:
-        cfg = PoseNetConfig(backbone=bb, variant="proposed", input_size=size, categories=tuple("abcdefghij"))
-        model = PoseNet(cfg).to(dev)
-        weights = PoseLossWeights.for_variant("proposed")
-        opt = torch.optim.AdamW(model.parameters(), 1e-3)
-        scaler = torch.amp.GradScaler("cuda")
-        x = torch.rand(64, 3, size, size, device=dev) * 255
-        target = {k: torch.rand(64, device=dev) * r - o for k, (r, o) in
-                  {"azimuth": (360, 0), "elevation": (120, 30), "inplane": (40, 20)}.items()}
-        target["category"] = torch.randint(0, 10, (64,), device=dev)
-
-        def step():
-            with torch.autocast("cuda", dtype=torch.float16):
-                loss = pose_loss(model(x), target, weights)["total"]
-            opt.zero_grad(set_to_none=True)
-            scaler.scale(loss).backward()
-            scaler.step(opt)
-            scaler.update()
-
-        model.train()
-        t_train = _time(step, iters)
-        model.eval()
-        res = {"backbone": bb, "input": size, "device": torch.cuda.get_device_name(0),
-               "train_img_per_s_b64_fp16": round(64 / t_train, 1)}
-        for b in (1, 64):
-            xb = x[:b]
-
-            def infer():
-                with torch.inference_mode(), torch.autocast("cuda", dtype=torch.float16):
-                    model(xb)
-
-            res[f"infer_ms_b{b}_fp16"] = round(_time(infer, iters) * 1000, 3)
-        res["max_mem_mb"] = round(torch.cuda.max_memory_allocated() / 2**20, 1)
-        print(json.dumps(res))
+    for backbone, size in configs:
+        res = measure(backbone, size, "cuda", iters)
+        print(json.dumps(res), flush=True)
         out.append(res)
     return out
