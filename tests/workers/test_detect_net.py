@@ -87,10 +87,14 @@ def test_wrong_weights_file_is_refused(tmp_path):
 
 def test_seeded_grabcut_tightens_segnets_masks(env):
     """mask_refine on real renders: SegNet's own masks get closer to the true silhouette; an
-    empty mask stays empty; no mask means GrabCut starts from the box alone and stays inside it."""
+    empty mask stays empty; no mask means GrabCut starts from the box alone and stays inside it.
+    The seeds are SegNet v4's, the coarser masks this test was written on (v6's are already
+    within ~0.02 of what GrabCut makes of them on these four scenes)."""
+    from workers.nets.weights import SHIPPED_DIR
     from workers.stages.mask_refine import SeededGrabCut, refine_mask
 
-    catalog, names, det = env
+    catalog, names, _ = env
+    det = NetDetector(SHIPPED_DIR / "segnet-v4.safetensors", device="cpu")
     before, after = [], []
     for seed, (name, a, e, i, _) in enumerate(CASES):
         scene = render_scene(catalog, names[name], a, e, i, seed=seed)

@@ -264,11 +264,16 @@ def test_contest_returns_max_objects_best_scored(small_pipeline):
     same way), and on some photo a runner-up wins."""
     from workers.bench.make import sample_models
     from workers.bench.make_multi import make_multi_sample
+    from workers.nets.weights import SHIPPED_DIR
     from workers.pipeline import Pipeline
+    from workers.stages.detect import make_detector
+
+    # SegNet v4, on whose proposals these photos were chosen (v6 ranks their first proposal right)
+    v4 = make_detector(small_pipeline.settings.model_copy(update={"detector_weights": SHIPPED_DIR / "segnet-v4.safetensors"}))
 
     def with_contest(extra):
         return Pipeline(small_pipeline.settings, replace(small_pipeline.config, contest_extra=extra, contest_ratio=0.0),
-                        catalog=small_pipeline.catalog, cache=small_pipeline.cache, detector=small_pipeline.detector)
+                        catalog=small_pipeline.catalog, cache=small_pipeline.cache, detector=v4)
 
     first_only, contest = with_contest(0), with_contest(2)
     models = sample_models(small_pipeline.catalog)

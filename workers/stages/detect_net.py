@@ -49,7 +49,7 @@ def mirror_average(maps: np.ndarray, h: int, w: int, negate: int | None = None) 
 
 
 def default_weights() -> Path:
-    return SHIPPED_DIR / "segnet-v4.safetensors"
+    return SHIPPED_DIR / "segnet-v6.safetensors"
 
 
 class NetDetector:
