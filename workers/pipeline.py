@@ -155,11 +155,7 @@ class Pipeline:
 
         stage(JobStage.detect)
         t = time.perf_counter()
-        hint = None
-        if options.bbox is not None:
-            x0, y0, x1, y1 = options.bbox
-            sx, sy = img.scale_x, img.scale_y  # pixel-edge coordinates: x' = (x + 0.5) s - 0.5
-            hint = ((x0 + 0.5) * sx - 0.5, (y0 + 0.5) * sy - 0.5, (x1 + 0.5) * sx - 0.5, (y1 + 0.5) * sy - 0.5)
+        hint = img.box_to_work(options.bbox) if options.bbox is not None else None
         n = options.max_objects if hint else max(options.max_objects, self.config.detect_candidates)
         instances = self.detector.detect(img.rgb, max_objects=n, hint_bbox=hint)
         timings["detect"] = _ms(t)

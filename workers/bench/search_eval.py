@@ -51,10 +51,7 @@ def evaluate_search(set_dir: Path, pipeline, limit: int | None = None, repeats: 
         h, w = img.rgb.shape[:2]
         mask = cv2.resize((cv2.imread(str(sample["mask_path"]), 0) > 127).astype(np.uint8), (w, h),
                           interpolation=cv2.INTER_NEAREST) > 0
-        x0, y0, x1, y1 = gt["bbox"]
-        sx, sy = img.scale_x, img.scale_y
-        bbox = ((x0 + 0.5) * sx - 0.5, (y0 + 0.5) * sy - 0.5, (x1 + 0.5) * sx - 0.5, (y1 + 0.5) * sy - 0.5)
-        pred = net.predict(img.rgb, bbox, cfg.prior_top_bins, cfg.prior_radius, mirror=cfg.pose_net_mirror)
+        pred = net.predict(img.rgb, img.box_to_work(gt["bbox"]), cfg.prior_top_bins, cfg.prior_radius, mirror=cfg.pose_net_mirror)
         confident = pred.mass >= cfg.prior_min_mass
         R_gt = view_rotation(gt["azimuth"], gt["elevation"], gt["inplane"])
         sym = cache.models[gt["cad_id"]].symmetry if gt["cad_id"] in cache.models else NO_SYMMETRY

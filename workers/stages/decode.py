@@ -90,6 +90,13 @@ class DecodedImage:
     def scale_y(self) -> float:
         return self.height / self.original_height
 
+    def box_to_work(self, bbox) -> tuple[float, float, float, float]:
+        """[x0, y0, x1, y1] in the upright original's pixels -> the working image's
+        (x' = (x + 0.5) * scale_x - 0.5, likewise y)."""
+        x0, y0, x1, y1 = bbox
+        sx, sy = self.scale_x, self.scale_y
+        return (x0 + 0.5) * sx - 0.5, (y0 + 0.5) * sy - 0.5, (x1 + 0.5) * sx - 0.5, (y1 + 0.5) * sy - 0.5
+
 
 def decode_image(data: bytes, settings: Any) -> DecodedImage:
     """Decode an upload into the upright RGB working image. Raises CadposeError only."""

@@ -124,15 +124,13 @@ def estimate_rotation(
     if top:
         angles = coarse[best_angle[top]][:, None] + fine_offsets[None, :]  # (k, F)
         uniq, inv = np.unique(angles, return_inverse=True)
-        Qf = query.at(-uniq)  # (U, S*S)
-        inter = Qf @ index.T[top].T  # (U, k)
-        fine = inter / np.maximum(Qf.sum(axis=1)[:, None] + index.area[top][None, :] - inter, 1e-6)
+        fine = index.iou(query.at(-uniq), np.asarray(top))  # (U, k)
         scores = fine[inv.reshape(angles.shape), np.arange(len(top))[:, None]]  # (k, F)
         for t, flat in enumerate(top):
             j = int(scores[t].argmax())
             mi, view = index.split(flat)
             m = index.models[mi]
-            out[flat] = RotationHypothesis(m.cad_id, m.category, view, _wrap(angles[t, j]), float(scores[t, j]))
+            out[flat] = RotationHypothesis(m.cad_id, m.category, view, float(_wrap(angles[t, j])), float(scores[t, j]))
     # the rest at coarse resolution: the next best overall, and every model's own best views
     # (the retrieve stage checks those with local features to decide the category)
     # (as arrays, then plain lists: this loop makes ~170 hypotheses an object)
@@ -141,18 +139,18 @@ def estimate_rotation(
     rest = np.concatenate([np.argsort(-best)[config.refine_top : config.refine_top * 20],
                            (np.arange(n_models)[:, None] * bins.N_VIEWS + own).ravel()])
     rest = rest[best[rest] >= 0]  # < 0: outside the prior's views
-    inplane = (coarse[best_angle[rest]] + 180.0) % 360.0 - 180.0  # _wrap, for all at once
-    for flat, a, score in zip(rest.tolist(), inplane.tolist(), best[rest].tolist()):
+    for flat, a, score in zip(rest.tolist(), _wrap(coarse[best_angle[rest]]).tolist(), best[rest].tolist()):
         if flat in out:
             continue
-        mi, view = divmod(flat, bins.N_VIEWS)
+        mi, view = index.split(flat)
         m = index.models[mi]
         out[flat] = RotationHypothesis(m.cad_id, m.category, view, a, score)
     return sorted(out.values(), key=lambda h: -h.iou)
 
 
-def _wrap(angle: float) -> float:
-    return float((angle + 180.0) % 360.0 - 180.0)
+def _wrap(angle):
+    """Degrees (a float or an array) -> [-180, 180)."""
+    return (angle + 180.0) % 360.0 - 180.0
 
 
 def distinct_views(hyps: list[RotationHypothesis], k: int, min_bins: int = 2) -> list[RotationHypothesis]:
