@@ -56,6 +56,10 @@ class Settings(BaseSettings):
     detector_flip: bool = Field(
         default=False, description="net: SegNet's output maps averaged with those of the mirrored photo (+~8 ms; "
                                    "finds more objects among several, a few fewer alone: docs/BENCHMARKS.md)")
+    detector_vote_radius: float = Field(
+        default=4.0, description="net, when a request wants several objects (max_objects > 1): foreground cells "
+                                 "(1/4 resolution) whose offsets point farther than this from every centre vote for "
+                                 "a centre SegNet's heatmap missed (two neighbours that show one peak); 0: off")
     mask_refiner_weights: Path | None = Field(
         default=None, description="MaskNet weights file (default: the shipped MaskNet checkpoint)")
     pose_weights: Path | None = Field(

@@ -157,7 +157,7 @@ class Pipeline:
         t = time.perf_counter()
         hint = img.box_to_work(options.bbox) if options.bbox is not None else None
         n = options.max_objects if hint else max(options.max_objects, self.config.detect_candidates)
-        instances = self.detector.detect(img.rgb, max_objects=n, hint_bbox=hint)
+        instances = self.detector.detect(img.rgb, max_objects=n, hint_bbox=hint, wanted=options.max_objects)
         timings["detect"] = _ms(t)
 
         # the catalog verifies the detector: each proposal's silhouette is searched against the
@@ -171,7 +171,7 @@ class Pipeline:
         if not verified and hint is None and self.config.fallback_detector:
             # the network saw nothing the catalog recognises: the classical proposals get a chance
             t = time.perf_counter()
-            instances = self._fallback_detector().detect(img.rgb, max_objects=n)
+            instances = self._fallback_detector().detect(img.rgb, max_objects=n, wanted=options.max_objects)
             timings["detect"] += _ms(t)
             t = time.perf_counter()
             verified = self._verify(img, instances, categories, options)

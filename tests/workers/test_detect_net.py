@@ -143,3 +143,33 @@ def test_flip_averaged_detection_finds_the_object_and_mirrors_with_the_photo(env
         assert _iou(best.mask, scene.mask) >= _iou(plain.detect(scene.rgb, max_objects=1)[0].mask, scene.mask) - 0.05, name
         mirrored = det.detect(np.ascontiguousarray(scene.rgb[:, ::-1]), max_objects=1)[0]
         assert _iou(mirrored.mask[:, ::-1], best.mask) > 0.98, name
+
+
+def test_votes_separate_neighbours_when_several_objects_are_wanted(env, small_settings):
+    """Photos of 2-3 touching catalog objects (the multi-object yardstick's generator): asked for
+    several objects, the offsets' votes add the centres SegNet's heatmap missed, so more of the
+    true objects come out as their own instance, and no photo loses one. Measured on scenes 0-11
+    (seed 11, this catalog): 12 -> 15 of 30 objects found at box IoU 0.5."""
+    import cv2
+
+    from app.settings import Settings
+    from workers.bench.detect_eval import match_detections
+    from workers.bench.make import sample_models
+    from workers.bench.make_multi import make_multi_sample
+    from workers.nets.segnet_codec import DecodeParams
+
+    catalog, _, _ = env
+    radius = Settings().detector_vote_radius
+    assert radius > 0  # the default
+    det = NetDetector(default_weights(), device="cpu", params=DecodeParams(vote_radius=radius))
+    assert "+votes(" in det.version
+    models = sample_models(catalog)
+    alone = several = 0
+    for index in range(12):
+        jpg, _, _, rec = make_multi_sample(models, seed=11, index=index)
+        rgb = cv2.cvtColor(cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        one = len(match_detections(det.detect(rgb, max_objects=3, wanted=1), rec["objects"]))
+        many = len(match_detections(det.detect(rgb, max_objects=3), rec["objects"]))  # wanted defaults to max_objects
+        assert many >= one, index
+        alone, several = alone + one, several + many
+    assert several >= alone + 2, (alone, several)

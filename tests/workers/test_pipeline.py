@@ -76,7 +76,7 @@ class _SeesNothing:
     """A detector that finds nothing (as SegNet does on an object that blends into the ground)."""
     version = "sees-nothing"
 
-    def detect(self, rgb, max_objects=1, hint_bbox=None):
+    def detect(self, rgb, max_objects=1, hint_bbox=None, wanted=None):
         return []
 
 
@@ -209,11 +209,11 @@ class _WrongCategory:
         self.detector, self.category = detector, category
         self.version, self.categories = detector.version, detector.categories
 
-    def detect(self, rgb, max_objects=1, hint_bbox=None):
+    def detect(self, rgb, max_objects=1, hint_bbox=None, wanted=None):
         from dataclasses import replace
 
         return [replace(i, category=self.category, category_probs={self.category: 1.0})
-                for i in self.detector.detect(rgb, max_objects, hint_bbox)]
+                for i in self.detector.detect(rgb, max_objects, hint_bbox, wanted)]
 
 
 def test_identity_category_searched_when_the_detector_names_another(small_pipeline, small_settings, names):
@@ -297,7 +297,7 @@ class _Fragmented:
     def __init__(self, mask: np.ndarray, categories, slab: bool = False):
         self.mask, self.categories, self.version, self.slab = mask, list(categories), "fragmented", slab
 
-    def detect(self, rgb, max_objects=1, hint_bbox=None):
+    def detect(self, rgb, max_objects=1, hint_bbox=None, wanted=None):
         from cad_store.views import mask_bbox
         from workers.stages.detect import Instance
 

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from workers.nets.segnet import SegNet, SegNetConfig, segnet_loss
-from workers.nets.segnet_codec import STRIDE, decode, encode
+from workers.nets.segnet_codec import STRIDE, DecodeParams, decode, encode
 from workers.nets.weights import load_checkpoint, load_state_dict, save_checkpoint
 
 
@@ -67,6 +67,31 @@ def test_decode_splits_touching_objects_of_one_category():
     assert len(out) == 2
     left = max(out, key=lambda d: d.mask[:, :40].sum())
     assert left.mask[:, :60].sum() > 0.9 * left.mask.sum()
+
+
+def test_offset_votes_recover_a_centre_the_heatmap_missed():
+    """Two touching objects of one category with the heatmap's second peak erased (what SegNet
+    does with neighbours): without votes one instance holds both; with them the right object's
+    cells, which still point at its own centroid, become an instance of their own."""
+    inst = np.zeros((64, 128), np.int32)
+    inst[10:54, 10:64] = 1
+    inst[10:54, 64:118] = 2
+    t = encode(inst, (inst > 0).astype(np.uint8))
+    t["center"][0, :, 16:] = 0.0  # object 2's peak (cell column ~22) is gone
+    logits = _perfect_logits(t, 2)
+    (merged,) = decode(*logits, out_hw=inst.shape)
+    assert merged.mask[:, 70:110].any() and merged.mask[:, 15:60].any()
+    out = decode(*logits, out_hw=inst.shape, params=DecodeParams(vote_radius=2.0, vote_other_category=False))
+    assert len(out) == 2
+    right = max(out, key=lambda d: d.mask[:, 64:].sum())
+    gt = inst == 2
+    assert (right.mask & gt).sum() / (right.mask | gt).sum() > 0.85
+    assert right.score < merged.score  # the missed centre's heat is low: it ranks after the one seen
+    # a single object whose offsets all agree gets no second centre
+    one = np.zeros((64, 128), np.int32)
+    one[10:54, 10:64] = 1
+    t1 = encode(one, (one > 0).astype(np.uint8))
+    assert len(decode(*_perfect_logits(t1, 2), out_hw=one.shape, params=DecodeParams(vote_radius=2.0, vote_other_category=False))) == 1
 
 
 def test_decode_nothing_on_background():

@@ -33,8 +33,10 @@ def evaluate_multi(set_dir: Path, pipeline, limit: int | None = None, max_object
         est = pipeline.estimate_detailed(Path(sample["path"]).read_bytes(), options)
         answers = est.result.objects  # aligned with est.objects (the stages' view of each)
         matched = {g: k for g, k, _ in match_detections(answers, sample["objects"])}
+        hit = set(matched.values())
         photos.append({"file": sample["file"], "n_gt": len(sample["objects"]), "n_pred": len(answers),
-                       "matched": len(matched), "total_ms": est.result.timings_ms["total"]})
+                       "matched": len(matched), "total_ms": est.result.timings_ms["total"],
+                       "answers": [(float(a.confidence), k in hit) for k, a in enumerate(answers)]})
         for g, gt in enumerate(sample["objects"]):
             rec = {"file": sample["file"], "category": gt["category"], "found": g in matched}
             if g in matched:
@@ -60,6 +62,9 @@ def multi_tables(res: dict) -> str:
              f"| rotation within 30 deg (up to symmetry) | {_pct(np.mean(rot < 30))} |",
              f"| ADD-S < 10 % of the diameter | {_pct(sum(o['add_s'] < 0.1 for o in found) / n)} |", "",
              f"- precision of the answered objects: {_pct(sum(p['matched'] for p in photos) / max(1, n_pred))}"]
+    sure = [ok for p in photos for c, ok in p.get("answers", []) if c >= 0.5]
+    if sure:  # what a client that keeps only confident objects gets
+        lines.append(f"- of those with confidence >= 0.5 ({len(sure)}): {_pct(np.mean(sure))} on a true object")
     if found:
         lines.append(f"- of the found ones: right model {_pct(np.mean([o['cad_ok'] for o in found]))}, rotation "
                      f"median {np.median([o['rot_err'] for o in found]):.1f} deg, translation median "

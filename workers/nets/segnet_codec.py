@@ -58,6 +58,10 @@ class DecodeParams:
     min_area_cells: int = 6
     min_part_frac: float = 0.2  # an instance's connected parts smaller than this x its largest are dropped
     merge_contact: float = 0.0  # > 0: merge same-category instances whose shared border is this share of the smaller one's outline
+    vote_radius: float = 0.0  # > 0 (cells): foreground whose offsets point this far from every peak votes for a centre the heatmap missed
+    vote_min_cells: int = 40  # ... which is added when at least this many cells vote within vote_radius of it
+    vote_other_category: bool = True  # ... and when its voters' category is not that of the instance they would join
+    vote_category_gap: float = 0.0  # ... by at least this total-variation distance between the two mean category beliefs
 
 
 def _main_parts(cells: np.ndarray, min_frac: float) -> np.ndarray:
@@ -95,6 +99,50 @@ def _merge_split_objects(labels: np.ndarray, centers: list, prob: np.ndarray, co
     return centers
 
 
+def _voted_centres(fg: np.ndarray, ty: np.ndarray, tx: np.ndarray, peaks: list, params: DecodeParams,
+                   prob: np.ndarray) -> list:
+    """Centres the heatmap missed, found by the offsets (a Hough vote): two neighbours often show
+    one heatmap peak, yet each one's cells still point at its own centroid. Cells whose voted
+    centre lies farther than vote_radius from every centre so far vote; the place with most votes
+    within vote_radius becomes a centre while it has at least vote_min_cells, up to max_centers.
+    With vote_other_category, only when the voters' mean category differs from that of the
+    instance they would otherwise join: a part of one object (a chair's legs whose offsets stray)
+    has the object's category, a neighbour often another."""
+    h, w = fg.shape
+    r = params.vote_radius
+    k = 2 * int(np.ceil(r)) + 1
+    found: list = []
+    cen = [tuple(q) for q in peaks]
+    stray = fg.copy()
+    while len(cen) < params.max_centers:
+        c = np.asarray(cen, np.float32)
+        d2 = (ty[..., None] - c[:, 0]) ** 2 + (tx[..., None] - c[:, 1]) ** 2
+        nearest = d2.argmin(-1)
+        stray &= d2.min(-1) > r * r  # a voted place that was refused keeps its voters out of later rounds
+        if stray.sum() < params.vote_min_cells:
+            break
+        votes = np.zeros((h, w), np.float32)
+        iy = np.clip(np.rint(ty[stray]).astype(int), 0, h - 1)
+        ix = np.clip(np.rint(tx[stray]).astype(int), 0, w - 1)
+        np.add.at(votes, (iy, ix), 1.0)
+        support = cv2.boxFilter(votes, -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        y, x = np.unravel_index(int(support.argmax()), support.shape)
+        if support[y, x] < params.vote_min_cells:
+            break
+        voters = np.zeros_like(stray)
+        voters[stray] = (np.abs(iy - y) <= k // 2) & (np.abs(ix - x) <= k // 2)
+        if params.vote_other_category:
+            host = fg & ~voters & (nearest == int(np.bincount(nearest[voters]).argmax()))
+            pv, ph = prob[1:, voters].mean(1), prob[1:, host].mean(1) if host.any() else None
+            if ph is not None and (pv.argmax() == ph.argmax()
+                                   or 0.5 * np.abs(pv / pv.sum() - ph / ph.sum()).sum() < params.vote_category_gap):
+                stray &= ~voters  # a part of the instance they join: refused
+                continue
+        found.append([int(y), int(x)])
+        cen.append((int(y), int(x)))
+    return found
+
+
 def decode(semantic_logits: np.ndarray, center_logits: np.ndarray, offset: np.ndarray, out_hw: tuple[int, int],
            valid_hw: tuple[int, int] | None = None, params: DecodeParams = DecodeParams()) -> list[DecodedInstance]:
     """Group foreground cells to the nearest predicted centre (Panoptic-DeepLab).
@@ -121,6 +169,8 @@ def decode(semantic_logits: np.ndarray, center_logits: np.ndarray, offset: np.nd
     if peaks:
         ty = yy + offset[0, :h, :w] * norm  # where each cell says its centre is
         tx = xx + offset[1, :h, :w] * norm
+        if params.vote_radius > 0:
+            peaks = peaks + _voted_centres(fg, ty, tx, peaks, params, prob)
         cen = np.asarray(peaks, np.float32)
         d2 = (ty[..., None] - cen[:, 0]) ** 2 + (tx[..., None] - cen[:, 1]) ** 2
         labels = np.where(fg, d2.argmin(-1) + 1, 0).astype(np.int32)

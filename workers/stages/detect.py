@@ -34,8 +34,10 @@ class Instance:
 class Detector(Protocol):
     version: str
 
-    def detect(self, rgb: np.ndarray, max_objects: int = 1, hint_bbox=None) -> list[Instance]:
-        """Up to max_objects instances, best score first; [] when nothing object-like is found."""
+    def detect(self, rgb: np.ndarray, max_objects: int = 1, hint_bbox=None, wanted: int | None = None) -> list[Instance]:
+        """Up to max_objects instances, best score first; [] when nothing object-like is found.
+        wanted: how many objects the caller will keep in the end (the request's max_objects;
+        None: max_objects); a detector may split touching objects only when it is above 1."""
         ...
 
 
@@ -100,9 +102,11 @@ def make_detector(settings) -> Detector:
             from workers.stages.mask_refine_net import NetMaskRefiner
 
             refiner = NetMaskRefiner(settings.mask_refiner_weights, device=settings.device, runtime=settings.net_runtime)
+        from workers.nets.segnet_codec import DecodeParams
         from workers.stages.mask_edges import EdgeSnap
 
-        return NetDetector(settings.detector_weights or default_weights(), device=settings.device,
+        params = DecodeParams(vote_radius=settings.detector_vote_radius)  # applied when several objects are wanted
+        return NetDetector(settings.detector_weights or default_weights(), device=settings.device, params=params,
                            refine_grabcut=settings.detector_refine and method != "net", refiner=refiner,
                            union=method == "union", edge_snap=EdgeSnap() if settings.mask_edge_snap else None,
                            flip=settings.detector_flip, runtime=settings.net_runtime)

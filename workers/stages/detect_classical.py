@@ -453,5 +453,5 @@ class ClassicalDetector:
         self.config = config
         self.version = config.version
 
-    def detect(self, rgb: np.ndarray, max_objects: int = 1, hint_bbox=None) -> list[Instance]:
+    def detect(self, rgb: np.ndarray, max_objects: int = 1, hint_bbox=None, wanted: int | None = None) -> list[Instance]:
         return detect(rgb, max_objects=max_objects, hint_bbox=hint_bbox, config=self.config)

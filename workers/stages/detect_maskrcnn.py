@@ -207,7 +207,7 @@ class MaskRCNNDetector:
         return {"boxes": out["boxes"].float().cpu().numpy(), "labels": out["labels"].cpu().numpy(),
                 "scores": out["scores"].float().cpu().numpy(), "masks": out["masks"][:, 0].float().cpu().numpy()}
 
-    def detect(self, rgb: np.ndarray, max_objects: int = 1, hint_bbox=None) -> list[Instance]:
+    def detect(self, rgb: np.ndarray, max_objects: int = 1, hint_bbox=None, wanted: int | None = None) -> list[Instance]:
         """Up to max_objects catalog-category instances in rgb (H, W, 3) uint8 RGB (work image),
         sorted by score, best first. With hint_bbox ([x0, y0, x1, y1], pixel-edge work px): the
         detection best overlapping it (box IoU), clipped to it; [] when none overlaps."""

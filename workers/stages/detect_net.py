@@ -85,10 +85,15 @@ class NetDetector:
             self.version += f"+edges(r{edge_snap.radius_frac:g})"
         if flip:
             self.version += "+flip"
+        if params.vote_radius > 0:
+            self.version += f"+votes(r{params.vote_radius:g},n{params.vote_min_cells},several)"
 
     # -- one forward pass ----------------------------------------------------------------------
-    def _run(self, rgb: np.ndarray) -> list:
-        """Decoded instances of rgb (h, w, 3), masks at rgb's size."""
+    def _run(self, rgb: np.ndarray, several: bool = False) -> list:
+        """Decoded instances of rgb (h, w, 3), masks at rgb's size. several: the caller wants more
+        than one object, so the offsets' votes may add centres the heatmap missed (measured: they
+        separate neighbours, and on one-object photos cut as many objects as they free from
+        occluders)."""
         H, W = rgb.shape[:2]
         side = self.config.input_long_side
         s = side / max(H, W)
@@ -108,7 +113,8 @@ class NetDetector:
             sem, ctr, off = mirror_average(sem, h4, w4), mirror_average(ctr, h4, w4), mirror_average(off, h4, w4, negate=1)
         else:
             sem, ctr, off = sem[0], ctr[0], off[0]
-        return decode(sem, ctr, off, (H, W), valid_hw=(h4, w4), params=self.params)
+        params = self.params if several else replace(self.params, vote_radius=0.0)
+        return decode(sem, ctr, off, (H, W), valid_hw=(h4, w4), params=params)
 
     def _instance(self, d, offset_xy=(0, 0), full_hw=None, clip_box=None) -> Instance | None:
         mask = d.mask
@@ -144,11 +150,12 @@ class NetDetector:
         return _remasked(inst, refine_mask(rgb, inst.mask, self.refine_params) | self.refiner.refine(rgb, inst.mask))
 
     # -- the Detector interface ----------------------------------------------------------------
-    def detect(self, rgb: np.ndarray, max_objects: int = 1, hint_bbox=None) -> list[Instance]:
+    def detect(self, rgb: np.ndarray, max_objects: int = 1, hint_bbox=None, wanted: int | None = None) -> list[Instance]:
         check_rgb(rgb)
         H, W = rgb.shape[:2]
         if hint_bbox is None:
-            out = [self._instance(d) for d in self._run(rgb)]
+            several = (max_objects if wanted is None else wanted) > 1
+            out = [self._instance(d) for d in self._run(rgb, several)]
             out = [i for i in out if i is not None][: max(1, int(max_objects))]
             if self.union:
                 out = [self._united(rgb, i) for i in out]
