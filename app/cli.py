@@ -235,8 +235,8 @@ def cmd_bench(args) -> int:
         from workers.bench.detect_eval import evaluate_detector
         from workers.stages.detect import make_detector
 
-        s = _settings().model_copy(update={"detector": args.detector,  # --weights, else CADPOSE_DETECTOR_WEIGHTS
-                                           "detector_weights": args.weights or _settings().detector_weights})
+        s = _settings()
+        s = s.model_copy(update={"detector": args.detector, "detector_weights": args.weights or s.detector_weights})
         evaluate_detector(Path(args.set), make_detector(s), limit=args.limit, hint=not args.no_hint,
                           misses=args.misses)
     elif args.action == "masks":

@@ -87,6 +87,13 @@ def test_offset_votes_recover_a_centre_the_heatmap_missed():
     gt = inst == 2
     assert (right.mask & gt).sum() / (right.mask | gt).sum() > 0.85
     assert right.score < merged.score  # the missed centre's heat is low: it ranks after the one seen
+    # with the category test (the default) neighbours of one category stay merged: the voters share
+    # their host's category, as a stray part of one object does
+    assert len(decode(*logits, out_hw=inst.shape, params=DecodeParams(vote_radius=2.0))) == 1
+    # ... and neighbours of two categories are split
+    t2 = encode(inst, inst.astype(np.uint8))
+    t2["center"][0, :, 16:] = 0.0
+    assert len(decode(*_perfect_logits(t2, 3), out_hw=inst.shape, params=DecodeParams(vote_radius=2.0))) == 2
     # a single object whose offsets all agree gets no second centre
     one = np.zeros((64, 128), np.int32)
     one[10:54, 10:64] = 1

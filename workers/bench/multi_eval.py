@@ -62,7 +62,7 @@ def multi_tables(res: dict) -> str:
              f"| rotation within 30 deg (up to symmetry) | {_pct(np.mean(rot < 30))} |",
              f"| ADD-S < 10 % of the diameter | {_pct(sum(o['add_s'] < 0.1 for o in found) / n)} |", "",
              f"- precision of the answered objects: {_pct(sum(p['matched'] for p in photos) / max(1, n_pred))}"]
-    sure = [ok for p in photos for c, ok in p.get("answers", []) if c >= 0.5]
+    sure = [ok for p in photos for c, ok in p["answers"] if c >= 0.5]
     if sure:  # what a client that keeps only confident objects gets
         lines.append(f"- of those with confidence >= 0.5 ({len(sure)}): {_pct(np.mean(sure))} on a true object")
     if found:

@@ -61,7 +61,6 @@ class DecodeParams:
     vote_radius: float = 0.0  # > 0 (cells): foreground whose offsets point this far from every peak votes for a centre the heatmap missed
     vote_min_cells: int = 40  # ... which is added when at least this many cells vote within vote_radius of it
     vote_other_category: bool = True  # ... and when its voters' category is not that of the instance they would join
-    vote_category_gap: float = 0.0  # ... by at least this total-variation distance between the two mean category beliefs
 
 
 def _main_parts(cells: np.ndarray, min_frac: float) -> np.ndarray:
@@ -133,9 +132,7 @@ def _voted_centres(fg: np.ndarray, ty: np.ndarray, tx: np.ndarray, peaks: list, 
         voters[stray] = (np.abs(iy - y) <= k // 2) & (np.abs(ix - x) <= k // 2)
         if params.vote_other_category:
             host = fg & ~voters & (nearest == int(np.bincount(nearest[voters]).argmax()))
-            pv, ph = prob[1:, voters].mean(1), prob[1:, host].mean(1) if host.any() else None
-            if ph is not None and (pv.argmax() == ph.argmax()
-                                   or 0.5 * np.abs(pv / pv.sum() - ph / ph.sum()).sum() < params.vote_category_gap):
+            if host.any() and prob[1:, voters].mean(1).argmax() == prob[1:, host].mean(1).argmax():
                 stray &= ~voters  # a part of the instance they join: refused
                 continue
         found.append([int(y), int(x)])
