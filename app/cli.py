@@ -338,7 +338,7 @@ def cmd_train(args) -> int:
     params = TrainParams(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed, workers=args.loader_workers,
                          threads=args.threads)
     if args.what == "detector":
-        from workers.nets.segnet import SegNetConfig
+        from workers.nets.segnet import SegNetConfig, SegNetLossWeights
         from workers.training.train_detector import train_detector
 
         ensure_ready()
@@ -359,7 +359,9 @@ def cmd_train(args) -> int:
             scene = replace(scene, rendered_dirs=tuple(map(str, banks)), rendered_p=scene.rendered_p or 0.5)
         path = train_detector(_catalog(), out, s.data_dir / "train" / "sprites", params, sprite_params=sprites,
                               scene=scene, net=SegNetConfig(backbone=args.backbone, width=args.width), resume=not args.no_resume,
-                              backbone_weights=args.backbone_weights, init_weights=args.init)
+                              backbone_weights=args.backbone_weights, init_weights=args.init,
+                              loss=SegNetLossWeights(center_loss=args.center_loss,
+                                                     center=200.0 if args.center_loss == "mse" else 1.0))
     elif args.what == "mask-refiner":
         from workers.nets.masknet import MaskNetConfig
         from workers.training.train_mask_refiner import train_mask_refiner
@@ -479,6 +481,8 @@ def build_parser() -> argparse.ArgumentParser:
     td.add_argument("--rendered-multi", type=int, default=0, metavar="N",
                     help="... and from N rendered scenes of 2-3 overlapping objects (the multi-object yardstick's "
                          "generator, under <data dir>/train/rendered-multi)")
+    td.add_argument("--center-loss", default="mse", choices=["mse", "focal"],
+                    help="the centre heatmap's loss: Panoptic-DeepLab's MSE (weight 200) or CenterNet's focal loss (weight 1)")
     tp = tsub.add_parser("pose", help="PoseNet, the rotation network (progress bar, checkpoints, resume)")
     tp.add_argument("--backbone", default="mobilenet_v3_small",
                     choices=["mobilenet_v3_small", "mobilenet_v3_large", "resnet18", "resnet50"])

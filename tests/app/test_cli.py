@@ -64,16 +64,21 @@ def test_estimate_bad_photo_prints_error_envelope(small_settings, tmp_path, use_
 
 
 def test_train_detector_writes_weights_and_loss_curves(small_settings, tmp_path, use_data_dir, capsys):
-    """A two-step run through the CLI: weights that load, and the loss curves as a picture."""
+    """A two-step run through the CLI (CenterNet's focal loss for the centres): weights that load,
+    the loss in their metadata, and the loss curves as a picture."""
     import cv2
 
+    from workers.nets.weights import load_checkpoint
     from workers.stages.detect_net import NetDetector
 
     use_data_dir(small_settings.data_dir)
     out = tmp_path / "segnet.safetensors"
     assert cli.main(["train", "detector", "--steps", "2", "--batch", "2", "--sprites-per-model", "2",
-                     "--loader-workers", "0", "--threads", "1", "--width", "32", "--out", str(out)]) == 0
+                     "--loader-workers", "0", "--threads", "1", "--width", "32", "--center-loss", "focal",
+                     "--out", str(out)]) == 0
     assert "loss curves to" in capsys.readouterr().out
+    assert load_checkpoint(out)[1]["loss"] == {"semantic": 1.0, "dice": 1.0, "center": 1.0, "offset": 1.0,
+                                               "center_loss": "focal"}
     png = cv2.imread(str(out.with_suffix(".loss.png")))
     assert png is not None and png.shape[0] > 100 and png.std() > 5
     NetDetector(out).detect(np.zeros((96, 128, 3), np.uint8))

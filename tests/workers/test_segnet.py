@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from workers.nets.segnet import SegNet, SegNetConfig, segnet_loss
+from workers.nets.segnet import SegNet, SegNetConfig, SegNetLossWeights, segnet_loss
 from workers.nets.segnet_codec import STRIDE, DecodeParams, decode, encode
 from workers.nets.weights import load_checkpoint, load_state_dict, save_checkpoint
 
@@ -118,6 +118,8 @@ def test_segnet_shapes_and_loss(backbone):
     losses = segnet_loss(out, t)
     assert set(losses) == {"total", "semantic", "dice", "center", "offset"}
     assert torch.isfinite(losses["total"]) and losses["total"] > 0
+    focal = segnet_loss(out, t, SegNetLossWeights(center=1.0, center_loss="focal"))["center"]
+    assert torch.isfinite(focal) and focal > losses["center"]  # a sum over cells per peak, MSE a mean
     losses["total"].backward()
     assert net.sem_head[-1].weight.grad is not None
 
@@ -164,3 +166,23 @@ def test_warm_start_loads_the_same_kind_and_config_only(tmp_path):
     other = SegNetConfig.from_dict({**meta["config"], "width": 32})
     with pytest.raises(ValueError):
         warm_start(SegNet(other), shipped, "segnet", other)
+
+
+def test_center_focal_loss_by_hand():
+    """CenterNet's loss on a 3 x 3 target: one peak (1.0), four edge cells at 0.5, four corners at
+    0. At p = 0.5 everywhere: the peak costs 0.25 ln 2, an edge cell 0.25 (1 - 0.5)^4 ln 2, a corner
+    0.25 ln 2; over one peak: (0.25 + 4 x 0.015625 + 4 x 0.25) ln 2 = 1.3125 ln 2."""
+    from workers.nets.segnet import center_focal_loss
+
+    t = torch.tensor([[[[0, .5, 0], [.5, 1, .5], [0, .5, 0]]]])
+    assert center_focal_loss(torch.zeros_like(t), t).item() == pytest.approx(1.3125 * np.log(2), rel=1e-6)
+    # two objects' peaks count twice as much, and the mean is per peak: the same cost each
+    two = torch.cat([t, t], dim=3)
+    assert center_focal_loss(torch.zeros_like(two), two).item() == pytest.approx(1.3125 * np.log(2), rel=1e-6)
+    # a confident, right heatmap costs next to nothing; one that misses the peak a lot
+    right = torch.where(t == 1, torch.tensor(8.0), torch.tensor(-8.0))
+    assert center_focal_loss(right, t).item() < 1e-3 < center_focal_loss(-right, t).item()
+    # a plateau of a sub-cell centroid (its two top cells equal) has two peaks, each a positive
+    flat = torch.tensor([[[[0.9, 0.9, 0.2]]]])
+    assert center_focal_loss(torch.zeros_like(flat), flat).item() == pytest.approx(
+        (2 * 0.25 + 0.25 * 0.8 ** 4) * np.log(2) / 2, rel=1e-6)

@@ -111,8 +111,23 @@ def load_backbone(model: SegNet, path: str) -> list[str]:
 class SegNetLossWeights:
     semantic: float = 1.0
     dice: float = 1.0
-    center: float = 200.0  # Panoptic-DeepLab's weight for the MSE heatmap loss
+    center: float = 200.0  # Panoptic-DeepLab's weight for the MSE heatmap loss (focal: 1, CenterNet's)
     offset: float = 1.0
+    center_loss: str = "mse"  # or "focal": CenterNet's penalty-reduced focal loss, one peak a centre
+
+
+def center_focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float = 2.0, beta: float = 4.0) -> torch.Tensor:
+    """CenterNet's heatmap loss (Zhou et al., Objects as Points, 2019, Eq. 1): each instance's
+    peak cell (the target's local maximum, >= 0.5) is a positive, weighted (1 - p)^alpha; every
+    other cell a negative weighted p^alpha (1 - y)^beta, so cells near a centre cost little.
+    Summed and divided by the number of peaks: every object's centre counts the same, however
+    small the object or large the photo (MSE's mean lets a missed second peak cost next to nothing)."""
+    pos = (target >= 0.5) & (target == F.max_pool2d(target, 3, stride=1, padding=1))
+    log_p, log_q = F.logsigmoid(logits), F.logsigmoid(-logits)
+    p = log_p.exp()
+    pos_loss = -(((1 - p) ** alpha) * log_p)[pos].sum()
+    neg_loss = -((p ** alpha) * ((1 - target) ** beta) * log_q)[~pos].sum()
+    return (pos_loss + neg_loss) / pos.sum().clamp(min=1)
 
 
 def segnet_loss(out: dict, target: dict, w: SegNetLossWeights | None = None) -> dict[str, torch.Tensor]:
@@ -126,7 +141,10 @@ def segnet_loss(out: dict, target: dict, w: SegNetLossWeights | None = None) -> 
     g_fg = ((sem > 0) & (sem != 255)).float()
     inter = (p_fg * g_fg * valid).sum((1, 2))
     dice = 1.0 - (2 * inter + 1.0) / ((p_fg * valid).sum((1, 2)) + (g_fg * valid).sum((1, 2)) + 1.0)
-    center = F.mse_loss(torch.sigmoid(out["center"]), target["center"])
+    if w.center_loss == "focal":
+        center = center_focal_loss(out["center"], target["center"])
+    else:
+        center = F.mse_loss(torch.sigmoid(out["center"]), target["center"])
     ow = target["offset_weight"]
     off = (F.smooth_l1_loss(out["offset"], target["offset"], reduction="none", beta=0.02) * ow).sum() / ow.sum().clamp(min=1.0)
     parts = {"semantic": ce, "dice": dice.mean(), "center": center, "offset": off}

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import torch
 
-from workers.nets.segnet import SegNet, SegNetConfig, load_backbone, segnet_loss
+from workers.nets.segnet import SegNet, SegNetConfig, SegNetLossWeights, load_backbone, segnet_loss
 from workers.nets.segnet_codec import encode
 from workers.training.rendered_scenes import RenderedScenes
 from workers.training.loop import SeededSpriteDataset, TrainParams, sprite_run, train, warm_start
@@ -33,15 +33,20 @@ class SceneDataset(SeededSpriteDataset):
         return torch.from_numpy(image).permute(2, 0, 1).float(), {k: torch.from_numpy(v) for k, v in t.items()}
 
 
-def _loss(model, batch):
-    images, targets = batch
-    return segnet_loss(model(images), targets)
+class _Loss:
+    def __init__(self, weights: SegNetLossWeights):
+        self.weights = weights
+
+    def __call__(self, model, batch):
+        images, targets = batch
+        return segnet_loss(model(images), targets, self.weights)
 
 
 def train_detector(catalog, out: Path, sprite_dir: Path, params: TrainParams = TrainParams(),
                    scene: SceneParams = SceneParams(), sprite_params: SpriteParams = SpriteParams(),
                    net: SegNetConfig | None = None, resume: bool = True, backbone_weights: str | None = None,
-                   init_weights: str | None = None, progress: bool = True) -> Path:
+                   init_weights: str | None = None, progress: bool = True,
+                   loss: SegNetLossWeights = SegNetLossWeights()) -> Path:
     """init_weights: a SegNet checkpoint of the same config to continue from (loop.warm_start)."""
     sprites, categories = sprite_run(catalog, sprite_dir, sprite_params, params, progress)
     net = SegNetConfig.from_dict({**(net or SegNetConfig()).to_dict(), "categories": tuple(categories)})
@@ -51,7 +56,7 @@ def train_detector(catalog, out: Path, sprite_dir: Path, params: TrainParams = T
     init = warm_start(model, init_weights, "segnet", net) if init_weights else None
     ds = SceneDataset(sprites, categories, scene, params.seed, params.steps * params.batch)
     meta = {"kind": "segnet", "config": net.to_dict(), "scene": asdict(scene), "sprites": asdict(sprite_params),
-            "catalog_models": len(sprites)}
-    return train(model, _loss, ds, params, out, meta, resume=resume, progress=progress, desc="train detector",
+            "catalog_models": len(sprites), "loss": asdict(loss)}
+    return train(model, _Loss(loss), ds, params, out, meta, resume=resume, progress=progress, desc="train detector",
                  show=("total", "semantic", "center"), init=init)
 
