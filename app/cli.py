@@ -360,8 +360,7 @@ def cmd_train(args) -> int:
         path = train_detector(_catalog(), out, s.data_dir / "train" / "sprites", params, sprite_params=sprites,
                               scene=scene, net=SegNetConfig(backbone=args.backbone, width=args.width), resume=not args.no_resume,
                               backbone_weights=args.backbone_weights, init_weights=args.init,
-                              loss=SegNetLossWeights(center_loss=args.center_loss,
-                                                     center=200.0 if args.center_loss == "mse" else 1.0))
+                              loss=SegNetLossWeights(center_loss=args.center_loss))
     elif args.what == "mask-refiner":
         from workers.nets.masknet import MaskNetConfig
         from workers.training.train_mask_refiner import train_mask_refiner

@@ -118,7 +118,10 @@ def test_segnet_shapes_and_loss(backbone):
     losses = segnet_loss(out, t)
     assert set(losses) == {"total", "semantic", "dice", "center", "offset"}
     assert torch.isfinite(losses["total"]) and losses["total"] > 0
-    focal = segnet_loss(out, t, SegNetLossWeights(center=1.0, center_loss="focal"))["center"]
+    assert SegNetLossWeights().center == 200.0 and SegNetLossWeights(center_loss="focal").center == 1.0
+    with pytest.raises(ValueError):
+        SegNetLossWeights(center_loss="l1")
+    focal = segnet_loss(out, t, SegNetLossWeights(center_loss="focal"))["center"]
     assert torch.isfinite(focal) and focal > losses["center"]  # a sum over cells per peak, MSE a mean
     losses["total"].backward()
     assert net.sem_head[-1].weight.grad is not None

@@ -107,13 +107,24 @@ def load_backbone(model: SegNet, path: str) -> list[str]:
     return list(missing)
 
 
+# Panoptic-DeepLab's weight for its MSE heatmap loss (a mean over cells); CenterNet's for its focal
+# loss (already a sum over cells per peak)
+_CENTER_WEIGHT = {"mse": 200.0, "focal": 1.0}
+
+
 @dataclass
 class SegNetLossWeights:
     semantic: float = 1.0
     dice: float = 1.0
-    center: float = 200.0  # Panoptic-DeepLab's weight for the MSE heatmap loss (focal: 1, CenterNet's)
+    center: float | None = None  # None: the centre loss's own weight (_CENTER_WEIGHT)
     offset: float = 1.0
     center_loss: str = "mse"  # or "focal": CenterNet's penalty-reduced focal loss, one peak a centre
+
+    def __post_init__(self):
+        if self.center_loss not in _CENTER_WEIGHT:
+            raise ValueError(f"unknown centre loss {self.center_loss!r}; choose from {sorted(_CENTER_WEIGHT)}")
+        if self.center is None:
+            self.center = _CENTER_WEIGHT[self.center_loss]
 
 
 def center_focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float = 2.0, beta: float = 4.0) -> torch.Tensor:

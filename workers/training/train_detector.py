@@ -3,6 +3,7 @@ where SceneParams.rendered_p says, on 3D-rendered scenes (workers/training/rende
 from __future__ import annotations
 
 from dataclasses import asdict
+from functools import partial
 from pathlib import Path
 
 import torch
@@ -33,13 +34,9 @@ class SceneDataset(SeededSpriteDataset):
         return torch.from_numpy(image).permute(2, 0, 1).float(), {k: torch.from_numpy(v) for k, v in t.items()}
 
 
-class _Loss:
-    def __init__(self, weights: SegNetLossWeights):
-        self.weights = weights
-
-    def __call__(self, model, batch):
-        images, targets = batch
-        return segnet_loss(model(images), targets, self.weights)
+def _loss(model, batch, weights: SegNetLossWeights):
+    images, targets = batch
+    return segnet_loss(model(images), targets, weights)
 
 
 def train_detector(catalog, out: Path, sprite_dir: Path, params: TrainParams = TrainParams(),
@@ -57,6 +54,6 @@ def train_detector(catalog, out: Path, sprite_dir: Path, params: TrainParams = T
     ds = SceneDataset(sprites, categories, scene, params.seed, params.steps * params.batch)
     meta = {"kind": "segnet", "config": net.to_dict(), "scene": asdict(scene), "sprites": asdict(sprite_params),
             "catalog_models": len(sprites), "loss": asdict(loss)}
-    return train(model, _Loss(loss), ds, params, out, meta, resume=resume, progress=progress, desc="train detector",
+    return train(model, partial(_loss, weights=loss), ds, params, out, meta, resume=resume, progress=progress, desc="train detector",
                  show=("total", "semantic", "center"), init=init)
 
