@@ -360,7 +360,8 @@ def cmd_train(args) -> int:
         path = train_detector(_catalog(), out, s.data_dir / "train" / "sprites", params, sprite_params=sprites,
                               scene=scene, net=SegNetConfig(backbone=args.backbone, width=args.width), resume=not args.no_resume,
                               backbone_weights=args.backbone_weights, init_weights=args.init,
-                              loss=SegNetLossWeights(center_loss=args.center_loss))
+                              loss=SegNetLossWeights(center_loss=args.center_loss),
+                              train_only=tuple(args.train_only))
     elif args.what == "mask-refiner":
         from workers.nets.masknet import MaskNetConfig
         from workers.training.train_mask_refiner import train_mask_refiner
@@ -482,6 +483,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "generator, under <data dir>/train/rendered-multi)")
     td.add_argument("--center-loss", default="mse", choices=["mse", "focal"],
                     help="the centre heatmap's loss: Panoptic-DeepLab's MSE (weight 200) or CenterNet's focal loss (weight 1)")
+    td.add_argument("--train-only", nargs="+", default=[], metavar="MODULE",
+                    help="train only these SegNet submodules (backbone, lateral, smooth, sem_head, center_head, "
+                         "offset_head), the rest frozen with their batch-norm statistics: e.g. center_head with --init "
+                         "and a new centre loss keeps the start's masks and categories")
     tp = tsub.add_parser("pose", help="PoseNet, the rotation network (progress bar, checkpoints, resume)")
     tp.add_argument("--backbone", default="mobilenet_v3_small",
                     choices=["mobilenet_v3_small", "mobilenet_v3_large", "resnet18", "resnet50"])

@@ -189,3 +189,30 @@ def test_center_focal_loss_by_hand():
     flat = torch.tensor([[[[0.9, 0.9, 0.2]]]])
     assert center_focal_loss(torch.zeros_like(flat), flat).item() == pytest.approx(
         (2 * 0.25 + 0.25 * 0.8 ** 4) * np.log(2) / 2, rel=1e-6)
+
+
+def test_training_only_the_centre_head_keeps_the_rest_of_the_network(tmp_path):
+    """`train detector --train-only center_head`: a few steps change the centre head and leave every
+    other weight and batch-norm statistic (so the masks and categories) as they started; a name the
+    network does not have is refused."""
+    from functools import partial
+
+    from workers.training.loop import TrainParams, train
+    from workers.training.train_detector import _loss
+
+    torch.manual_seed(0)
+    net = SegNet(SegNetConfig(categories=("a", "b", "c"), width=16))
+    start = {k: v.clone() for k, v in net.state_dict().items()}
+    inst, sem = _two_boxes(96, 128)
+    image = torch.rand(3, 96, 128) * 255
+    data = [(image, {k: torch.from_numpy(v) for k, v in encode(inst, sem).items()})] * 6
+    params = TrainParams(steps=3, batch=2, lr=1e-2, warmup=0, workers=0)
+    loss = partial(_loss, weights=SegNetLossWeights(center_loss="focal"))
+    out = train(net, loss, data, params, tmp_path / "s.safetensors", {}, progress=False, train_only=("center_head",))
+    after = net.state_dict()
+    changed = {k for k in after if not torch.equal(after[k], start[k])}
+    assert changed and all(k.startswith("center_head.") for k in changed)
+    assert any("running_mean" in k for k in start if not k.startswith("center_head."))  # BN stats were checked too
+    assert load_checkpoint(out)[1]["train_only"] == ["center_head"]
+    with pytest.raises(ValueError, match="centre_head"):
+        train(net, loss, data, params, tmp_path / "t.safetensors", {}, progress=False, train_only=("centre_head",))

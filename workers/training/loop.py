@@ -91,18 +91,38 @@ def sprite_run(catalog, sprite_dir: Path, sprite_params, params: TrainParams, pr
     return sprites, sorted({s.category for s in sprites})
 
 
+def frozen_modules(model: torch.nn.Module, train_only: tuple[str, ...]) -> list[torch.nn.Module]:
+    """The top-level submodules of model not named in train_only (every one trained when it is
+    empty); an unknown name is a ValueError, so a typo cannot freeze the whole network."""
+    if not train_only:
+        return []
+    names = dict(model.named_children())
+    unknown = sorted(set(train_only) - set(names))
+    if unknown:
+        raise ValueError(f"no submodule {unknown} to train; the network has {sorted(names)}")
+    return [m for n, m in names.items() if n not in train_only]
+
+
 def train(model: torch.nn.Module, loss_fn, dataset, params: TrainParams, out: Path, meta: dict,
           resume: bool = True, progress: bool = True, desc: str = "train", show=("total",),
-          init: dict | None = None) -> Path:
+          init: dict | None = None, train_only: tuple[str, ...] = ()) -> Path:
     """loss_fn(model, batch) -> dict of named scalar losses with 'total'. dataset[i] is sample i.
-    init: warm_start's record of the checkpoint the model started from, kept in the meta."""
+    init: warm_start's record of the checkpoint the model started from, kept in the meta.
+    train_only: the top-level submodules trained (all when empty); the others keep their weights
+    and their batch-norm statistics (held in eval mode), so their outputs stay the start's."""
     if init is not None:
         meta = {**meta, "init": init}
+    frozen = frozen_modules(model, tuple(train_only))
+    for m in frozen:
+        m.requires_grad_(False)
+    if train_only:
+        meta = {**meta, "train_only": list(train_only)}
     from tqdm import tqdm
 
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    opt = torch.optim.AdamW(model.parameters(), lr=params.lr, weight_decay=params.weight_decay)
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(trainable, lr=params.lr, weight_decay=params.weight_decay)
     resume_path, log_path = out.with_suffix(".resume.pt"), out.with_suffix(".log.jsonl")
     step, wall = 0, 0.0
     if resume and resume_path.is_file():
@@ -114,6 +134,8 @@ def train(model: torch.nn.Module, loss_fn, dataset, params: TrainParams, out: Pa
                                          sampler=range(step * params.batch, params.steps * params.batch),
                                          num_workers=params.workers, prefetch_factor=4 if params.workers else None)
     model.train()
+    for m in frozen:
+        m.eval()
     bar = tqdm(total=params.steps, initial=step, desc=desc, unit="step", disable=not progress)
     t0 = time.perf_counter() - wall
 
@@ -130,7 +152,7 @@ def train(model: torch.nn.Module, loss_fn, dataset, params: TrainParams, out: Pa
             losses = loss_fn(model, batch)
             opt.zero_grad(set_to_none=True)
             losses["total"].backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
+            torch.nn.utils.clip_grad_norm_(trainable, 5.0)
             opt.step()
             step += 1
             rec = {"step": step, "lr": round(lr_at(step - 1, params), 6), "wall_s": round(time.perf_counter() - t0, 1),

@@ -43,8 +43,10 @@ def train_detector(catalog, out: Path, sprite_dir: Path, params: TrainParams = T
                    scene: SceneParams = SceneParams(), sprite_params: SpriteParams = SpriteParams(),
                    net: SegNetConfig | None = None, resume: bool = True, backbone_weights: str | None = None,
                    init_weights: str | None = None, progress: bool = True,
-                   loss: SegNetLossWeights = SegNetLossWeights()) -> Path:
-    """init_weights: a SegNet checkpoint of the same config to continue from (loop.warm_start)."""
+                   loss: SegNetLossWeights = SegNetLossWeights(), train_only: tuple[str, ...] = ()) -> Path:
+    """init_weights: a SegNet checkpoint of the same config to continue from (loop.warm_start);
+    train_only: the SegNet submodules trained (e.g. ("center_head",): a new centre loss on the
+    start's features, its masks and categories unchanged); all when empty."""
     sprites, categories = sprite_run(catalog, sprite_dir, sprite_params, params, progress)
     net = SegNetConfig.from_dict({**(net or SegNetConfig()).to_dict(), "categories": tuple(categories)})
     model = SegNet(net)
@@ -55,5 +57,5 @@ def train_detector(catalog, out: Path, sprite_dir: Path, params: TrainParams = T
     meta = {"kind": "segnet", "config": net.to_dict(), "scene": asdict(scene), "sprites": asdict(sprite_params),
             "catalog_models": len(sprites), "loss": asdict(loss)}
     return train(model, partial(_loss, weights=loss), ds, params, out, meta, resume=resume, progress=progress, desc="train detector",
-                 show=("total", "semantic", "center"), init=init)
+                 show=("total", "semantic", "center"), init=init, train_only=train_only)
 
