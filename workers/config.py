@@ -10,7 +10,8 @@ import json
 class PipelineConfig:
     # detect
     detect_candidates: int = 3  # proposals verified against the catalog's silhouettes (no client bbox)
-    contest_extra: int = 1  # verified proposals beyond max_objects also retrieved and fitted; the best scores win (measured)
+    contest_extra: int = 2  # asked for one object: verified proposals beyond it also retrieved and fitted; the best score wins (1 / 2 measured)
+    contest_extra_several: int = 1  # ... asked for several (0 / 1 / 2 measured: the same answers on the multi set)
     contest_ratio: float = 0.7  # ... those whose verification score is at least this share of the first's
     detector_category_min: float = 0.2  # search a category the detector gives at least this probability
     fragment_gap: float = 0.01  # >= 0: touching proposals (within this x the long side) also verified united (< 0: off) ...

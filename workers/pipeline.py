@@ -456,14 +456,16 @@ def _verification_score(v) -> float:
 
 def contest(verified: list, max_objects: int, cfg: PipelineConfig) -> list:
     """The verified proposals (best first) that get retrieved and fitted: the first max_objects,
-    plus up to cfg.contest_extra more whose verification score is at least cfg.contest_ratio of
-    the first's; the estimate keeps the max_objects best scored. Verification alone ranks a flat
-    occluder shaped like a chair above the object behind it; the fused score, which also weighs
-    features, appearance and identity, tells them apart (docs/BENCHMARKS.md)."""
+    plus up to cfg.contest_extra more (cfg.contest_extra_several when several objects are asked
+    for) whose verification score is at least cfg.contest_ratio of the first's; the estimate keeps
+    the max_objects best scored. Verification alone ranks a flat occluder shaped like a chair above
+    the object behind it, and an object's two parts above their union; the fused score, which
+    also weighs features, appearance and identity, tells them apart (docs/BENCHMARKS.md)."""
     chosen = verified[:max_objects]
-    if cfg.contest_extra > 0 and len(verified) > max_objects:
+    extra = cfg.contest_extra if max_objects == 1 else cfg.contest_extra_several
+    if extra > 0 and len(verified) > max_objects:
         lead = _verification_score(verified[0])
-        chosen += [v for v in verified[max_objects: max_objects + cfg.contest_extra]
+        chosen += [v for v in verified[max_objects: max_objects + extra]
                    if _verification_score(v) >= cfg.contest_ratio * lead]
     return chosen
 

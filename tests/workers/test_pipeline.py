@@ -235,8 +235,9 @@ def test_identity_category_searched_when_the_detector_names_another(small_pipeli
 
 
 def test_contenders_are_the_first_objects_and_close_runners_up():
-    """config.contest_extra: proposals after the first max_objects also get retrieved when their
-    verification score (silhouette IoU x objectness) is within contest_ratio of the first's."""
+    """config.contest_extra (one object asked for) and contest_extra_several: proposals after the
+    first max_objects also get retrieved when their verification score (silhouette IoU x
+    objectness) is within contest_ratio of the first's."""
     from types import SimpleNamespace
 
     from workers.config import DEFAULT_CONFIG
@@ -254,8 +255,11 @@ def test_contenders_are_the_first_objects_and_close_runners_up():
     assert contenders(1, contest_extra=1, contest_ratio=0.6) == [0, 1]  # 0.56 >= 0.6 x 0.72
     assert contenders(1, contest_extra=1, contest_ratio=0.8) == [0]  # 0.56 < 0.576
     assert contenders(1, contest_extra=3, contest_ratio=0.4) == [0, 1, 3]  # 0.25 < 0.288 <= 0.30
-    assert contenders(2, contest_extra=1, contest_ratio=0.1) == [0, 1, 2]
-    assert contenders(4, contest_extra=2, contest_ratio=0.1) == [0, 1, 2, 3]  # nothing left to contest
+    assert contenders(2, contest_extra_several=1, contest_ratio=0.1) == [0, 1, 2]
+    assert contenders(2, contest_extra=0, contest_extra_several=2, contest_ratio=0.1) == [0, 1, 2, 3]
+    assert contenders(2, contest_extra=2, contest_extra_several=0, contest_ratio=0.1) == [0, 1]  # several: its own count
+    assert contenders(4, contest_extra_several=2, contest_ratio=0.1) == [0, 1, 2, 3]  # nothing left to contest
+    assert contenders(1) == [0, 1]  # the defaults: two runners-up asked for one; the third (0.25) is below 0.7 x 0.72
 
 
 def test_contest_returns_max_objects_best_scored(small_pipeline):
