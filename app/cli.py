@@ -358,7 +358,8 @@ def cmd_train(args) -> int:
                                            multi=True))
             scene = replace(scene, rendered_dirs=tuple(map(str, banks)), rendered_p=scene.rendered_p or 0.5)
         path = train_detector(_catalog(), out, s.data_dir / "train" / "sprites", params, sprite_params=sprites,
-                              scene=scene, net=SegNetConfig(backbone=args.backbone, width=args.width), resume=not args.no_resume,
+                              scene=scene, net=SegNetConfig(backbone=args.backbone, width=args.width, center_depth=args.center_depth),
+                              resume=not args.no_resume,
                               backbone_weights=args.backbone_weights, init_weights=args.init,
                               loss=SegNetLossWeights(center_loss=args.center_loss),
                               train_only=tuple(args.train_only))
@@ -483,6 +484,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "generator, under <data dir>/train/rendered-multi)")
     td.add_argument("--center-loss", default="mse", choices=["mse", "focal"],
                     help="the centre heatmap's loss: Panoptic-DeepLab's MSE (weight 200) or CenterNet's focal loss (weight 1)")
+    td.add_argument("--center-depth", type=int, default=1, metavar="N",
+                    help="separable convolutions of the centre head, the ones after the first dilated 2, 4, ... "
+                         "(SegNetConfig.center_depth); with --init of another depth, a fresh head on its features")
     td.add_argument("--train-only", nargs="+", default=[], metavar="MODULE",
                     help="train only these SegNet submodules (backbone, lateral, smooth, sem_head, center_head, "
                          "offset_head), the rest frozen with their batch-norm statistics: e.g. center_head with --init "

@@ -170,6 +170,22 @@ def test_warm_start_loads_the_same_kind_and_config_only(tmp_path):
     with pytest.raises(ValueError):
         warm_start(SegNet(other), shipped, "segnet", other)
 
+    # a deeper centre head (dilated 1, 2, 4) starts afresh; everything else comes from the checkpoint
+    deeper = SegNetConfig.from_dict({**meta["config"], "center_depth": 3})
+    with pytest.raises(ValueError):
+        warm_start(SegNet(deeper), shipped, "segnet", deeper)  # the config differs
+    with pytest.raises(ValueError):  # the head's keys differ and are not declared fresh
+        warm_start(SegNet(deeper), shipped, "segnet", deeper, may_differ=("center_depth",))
+    model = SegNet(deeper)
+    fresh = {k: v.clone() for k, v in model.state_dict().items() if k.startswith("center_head.")}
+    init = warm_start(model, shipped, "segnet", deeper, may_differ=("center_depth",), reinit=("center_head.",))
+    assert init["reinit"] == ["center_head."]
+    got = model.state_dict()
+    assert all(torch.equal(got[k], v) for k, v in sd.items() if not k.startswith("center_head."))
+    assert all(torch.equal(got[k], v) for k, v in fresh.items())
+    assert [m.dilation[0] for m in model.center_head.modules() if isinstance(m, torch.nn.Conv2d) and m.groups > 1] == [1, 2, 4]
+    assert model(torch.zeros(1, 3, 64, 96))["center"].shape == (1, 1, 16, 24)
+
 
 def test_center_focal_loss_by_hand():
     """CenterNet's loss on a 3 x 3 target: one peak (1.0), four edge cells at 0.5, four corners at

@@ -32,6 +32,7 @@ class SegNetConfig(JsonConfig):
     backbone: str = "mobilenet_v3_large"  # or mobilenet_v3_small
     width: int = 64  # decoder channels
     input_long_side: int = 384  # inference resizes the photo's long side to this (training scenes: 256 x 192)
+    center_depth: int = 1  # separable convolutions of the centre head; the ones after the first dilated 2, 4, ...
     version: str = "segnet-1"
 
 
@@ -40,10 +41,11 @@ class SegNetConfig(JsonConfig):
 _TAPS = {"mobilenet_v3_large": (3, 6, 12, 16), "mobilenet_v3_small": (1, 3, 8, 12)}
 
 
-def _sep_conv(cin: int, cout: int) -> nn.Sequential:
-    """Depthwise 3x3 + pointwise 1x1, BN, ReLU (cheap on CPU)."""
+def _sep_conv(cin: int, cout: int, dilation: int = 1) -> nn.Sequential:
+    """Depthwise 3x3 (dilated: a wider view at the same cost) + pointwise 1x1, BN, ReLU (cheap on CPU)."""
     return nn.Sequential(
-        nn.Conv2d(cin, cin, 3, padding=1, groups=cin, bias=False), nn.BatchNorm2d(cin), nn.ReLU(inplace=True),
+        nn.Conv2d(cin, cin, 3, padding=dilation, dilation=dilation, groups=cin, bias=False), nn.BatchNorm2d(cin),
+        nn.ReLU(inplace=True),
         nn.Conv2d(cin, cout, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True),
     )
 
@@ -62,7 +64,8 @@ class SegNet(nn.Module):
         self.smooth = nn.ModuleList(_sep_conv(w, w) for _ in chans[:-1])
         n_cls = len(config.categories) + 1
         self.sem_head = nn.Sequential(_sep_conv(w, w), nn.Conv2d(w, n_cls, 1))
-        self.center_head = nn.Sequential(_sep_conv(w, w), nn.Conv2d(w, 1, 1))
+        # one peak per object: deeper, dilated layers see both of two neighbours (config.center_depth)
+        self.center_head = nn.Sequential(*(_sep_conv(w, w, 2 ** k) for k in range(config.center_depth)), nn.Conv2d(w, 1, 1))
         self.offset_head = nn.Sequential(_sep_conv(w, w), nn.Conv2d(w, 2, 1))
         nn.init.constant_(self.center_head[-1].bias, -4.0)  # start with "no centre anywhere"
         self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1) * 255)

@@ -33,19 +33,27 @@ class TrainParams:
     threads: int = 2  # torch threads of the training process
 
 
-def warm_start(model: torch.nn.Module, init_weights: str | Path, kind: str, config, may_differ: tuple[str, ...] = ()) -> dict:
+def warm_start(model: torch.nn.Module, init_weights: str | Path, kind: str, config, may_differ: tuple[str, ...] = (),
+               reinit: tuple[str, ...] = ()) -> dict:
     """Load a finished checkpoint of the same kind and config into model, to continue from it under
     a fresh schedule (give the run a new seed so it draws new samples). may_differ: config fields
     the checkpoint may have otherwise (a convolutional network's input size: the weights are the
-    same). Returns what the new checkpoint's meta records of it ("init"): the model card's step
-    count is the sum of the chain."""
+    same); reinit: state-dict key prefixes of submodules that keep their fresh initialisation
+    (a head of another shape: every other weight must load). Returns what the new checkpoint's
+    meta records of it ("init"): the model card's step count is the sum of the chain."""
     sd, meta = load_checkpoint(init_weights)
     theirs = {**meta.get("config", {}), **{k: getattr(config, k) for k in may_differ}}
     if meta.get("kind") != kind or type(config).from_dict(theirs) != config:
         raise ValueError(f"{init_weights} is not a {kind} checkpoint of this config")
-    model.load_state_dict(sd)
+    def fresh(key: str) -> bool:
+        return any(key.startswith(p) for p in reinit)
+
+    missing, unexpected = model.load_state_dict({k: v for k, v in sd.items() if not fresh(k)}, strict=False)
+    if [k for k in missing + unexpected if not fresh(k)]:
+        raise ValueError(f"{init_weights} does not fit this network outside {list(reinit)}: {missing + unexpected}")
     return {"file": Path(init_weights).name, "steps_done": meta.get("steps_done"),
-            "seed": meta.get("train", {}).get("seed"), "init": meta.get("init")}
+            "seed": meta.get("train", {}).get("seed"), "init": meta.get("init"),
+            **({"reinit": list(reinit)} if reinit else {})}
 
 
 class SeededSpriteDataset(torch.utils.data.Dataset):

@@ -10,6 +10,7 @@ import torch
 
 from workers.nets.segnet import SegNet, SegNetConfig, SegNetLossWeights, load_backbone, segnet_loss
 from workers.nets.segnet_codec import encode
+from workers.nets.weights import load_checkpoint
 from workers.training.rendered_scenes import RenderedScenes
 from workers.training.loop import SeededSpriteDataset, TrainParams, sprite_run, train, warm_start
 from workers.training.scenes import SceneParams, make_scene
@@ -46,13 +47,19 @@ def train_detector(catalog, out: Path, sprite_dir: Path, params: TrainParams = T
                    loss: SegNetLossWeights = SegNetLossWeights(), train_only: tuple[str, ...] = ()) -> Path:
     """init_weights: a SegNet checkpoint of the same config to continue from (loop.warm_start);
     train_only: the SegNet submodules trained (e.g. ("center_head",): a new centre loss on the
-    start's features, its masks and categories unchanged); all when empty."""
+    start's features, its masks and categories unchanged); all when empty. A net whose
+    center_depth differs from the checkpoint's gets every other weight from it and a fresh centre head."""
     sprites, categories = sprite_run(catalog, sprite_dir, sprite_params, params, progress)
     net = SegNetConfig.from_dict({**(net or SegNetConfig()).to_dict(), "categories": tuple(categories)})
     model = SegNet(net)
     if backbone_weights:
         load_backbone(model, backbone_weights)
-    init = warm_start(model, init_weights, "segnet", net) if init_weights else None
+    init = None
+    if init_weights:  # a centre head of another depth starts afresh on the checkpoint's features
+        start = SegNetConfig.from_dict(load_checkpoint(init_weights)[1].get("config", {}))
+        deeper = start.center_depth != net.center_depth
+        init = warm_start(model, init_weights, "segnet", net, may_differ=("center_depth",) if deeper else (),
+                          reinit=("center_head.",) if deeper else ())
     ds = SceneDataset(sprites, categories, scene, params.seed, params.steps * params.batch)
     meta = {"kind": "segnet", "config": net.to_dict(), "scene": asdict(scene), "sprites": asdict(sprite_params),
             "catalog_models": len(sprites), "loss": asdict(loss)}
