@@ -180,6 +180,7 @@ def test_warm_start_loads_the_same_kind_and_config_only(tmp_path):
     fresh = {k: v.clone() for k, v in model.state_dict().items() if k.startswith("center_head.")}
     init = warm_start(model, shipped, "segnet", deeper, may_differ=("center_depth",), reinit=("center_head.",))
     assert init["reinit"] == ["center_head."]
+    assert load_checkpoint(shipped, tensors=False) == ({}, meta)  # the header alone, as train_detector reads it
     got = model.state_dict()
     assert all(torch.equal(got[k], v) for k, v in sd.items() if not k.startswith("center_head."))
     assert all(torch.equal(got[k], v) for k, v in fresh.items())

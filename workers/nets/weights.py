@@ -42,8 +42,9 @@ def save_checkpoint(path: str | Path, state_dict: dict, meta: dict) -> Path:
     return path
 
 
-def load_checkpoint(path: str | Path) -> tuple[dict, dict]:
-    """-> (state_dict, meta) of a file written by save_checkpoint."""
+def load_checkpoint(path: str | Path, tensors: bool = True) -> tuple[dict, dict]:
+    """-> (state_dict, meta) of a file written by save_checkpoint (tensors=False: the meta alone,
+    the state dict empty, nothing read but the header)."""
     from safetensors import safe_open
 
     path = Path(path)
@@ -51,7 +52,7 @@ def load_checkpoint(path: str | Path) -> tuple[dict, dict]:
         raise FileNotFoundError(f"no weights file at {path}")
     with safe_open(str(path), framework="pt") as f:
         meta = json.loads((f.metadata() or {}).get("cadpose", "{}"))
-        sd = {k: f.get_tensor(k) for k in f.keys()}
+        sd = {k: f.get_tensor(k) for k in f.keys()} if tensors else {}
     return sd, meta
 
 

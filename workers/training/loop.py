@@ -45,6 +45,7 @@ def warm_start(model: torch.nn.Module, init_weights: str | Path, kind: str, conf
     theirs = {**meta.get("config", {}), **{k: getattr(config, k) for k in may_differ}}
     if meta.get("kind") != kind or type(config).from_dict(theirs) != config:
         raise ValueError(f"{init_weights} is not a {kind} checkpoint of this config")
+
     def fresh(key: str) -> bool:
         return any(key.startswith(p) for p in reinit)
 

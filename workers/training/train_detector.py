@@ -56,7 +56,7 @@ def train_detector(catalog, out: Path, sprite_dir: Path, params: TrainParams = T
         load_backbone(model, backbone_weights)
     init = None
     if init_weights:  # a centre head of another depth starts afresh on the checkpoint's features
-        start = SegNetConfig.from_dict(load_checkpoint(init_weights)[1].get("config", {}))
+        start = SegNetConfig.from_dict(load_checkpoint(init_weights, tensors=False)[1].get("config", {}))
         deeper = start.center_depth != net.center_depth
         init = warm_start(model, init_weights, "segnet", net, may_differ=("center_depth",) if deeper else (),
                           reinit=("center_head.",) if deeper else ())
