@@ -358,11 +358,12 @@ def cmd_train(args) -> int:
                                            multi=True))
             scene = replace(scene, rendered_dirs=tuple(map(str, banks)), rendered_p=scene.rendered_p or 0.5)
         path = train_detector(_catalog(), out, s.data_dir / "train" / "sprites", params, sprite_params=sprites,
-                              scene=scene, net=SegNetConfig(backbone=args.backbone, width=args.width, center_depth=args.center_depth),
+                              scene=scene, net=SegNetConfig(backbone=args.backbone, width=args.width, center_depth=args.center_depth,
+                                                 boundary=args.boundary),
                               resume=not args.no_resume,
                               backbone_weights=args.backbone_weights, init_weights=args.init,
-                              loss=SegNetLossWeights(center_loss=args.center_loss),
-                              train_only=tuple(args.train_only))
+                              loss=SegNetLossWeights(center_loss=args.center_loss, distill=args.distill_weight if args.distill else 0.0),
+                              train_only=tuple(args.train_only), distill_weights=args.distill)
     elif args.what == "mask-refiner":
         from workers.nets.masknet import MaskNetConfig
         from workers.training.train_mask_refiner import train_mask_refiner
@@ -487,9 +488,16 @@ def build_parser() -> argparse.ArgumentParser:
     td.add_argument("--center-depth", type=int, default=1, metavar="N",
                     help="separable convolutions of the centre head, the ones after the first dilated 2, 4, ... "
                          "(SegNetConfig.center_depth); with --init of another depth, a fresh head on its features")
+    td.add_argument("--boundary", action="store_true",
+                    help="a contact head: the cells where two objects touch, along which the decoding cuts merged "
+                         "neighbours (SegNetConfig.boundary); with --init of a checkpoint without one, a fresh head")
+    td.add_argument("--distill", metavar="WEIGHTS",
+                    help="a SegNet checkpoint whose semantic softmax the run is held to (KL, --distill-weight): "
+                         "a fine-tune for the centres keeps its categories and masks")
+    td.add_argument("--distill-weight", type=float, default=1.0)
     td.add_argument("--train-only", nargs="+", default=[], metavar="MODULE",
                     help="train only these SegNet submodules (backbone, lateral, smooth, sem_head, center_head, "
-                         "offset_head), the rest frozen with their batch-norm statistics: e.g. center_head with --init "
+                         "offset_head, boundary_head), the rest frozen with their batch-norm statistics: e.g. center_head with --init "
                          "and a new centre loss keeps the start's masks and categories")
     tp = tsub.add_parser("pose", help="PoseNet, the rotation network (progress bar, checkpoints, resume)")
     tp.add_argument("--backbone", default="mobilenet_v3_small",

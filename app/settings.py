@@ -60,6 +60,10 @@ class Settings(BaseSettings):
         default=4.0, description="net, when a request wants several objects (max_objects > 1): foreground cells "
                                  "(1/4 resolution) whose offsets point farther than this from every centre vote for "
                                  "a centre SegNet's heatmap missed (two neighbours that show one peak); 0: off")
+    detector_cut_threshold: float = Field(
+        default=0.0, description="net, when a request wants several objects and the SegNet weights have a contact "
+                                 "head (SegNetConfig.boundary): an instance is cut where that head's probability is at "
+                                 "least this, into parts of >= 20 % of it (two neighbours decoded as one); 0: off")
     mask_refiner_weights: Path | None = Field(
         default=None, description="MaskNet weights file (default: the shipped MaskNet checkpoint)")
     pose_weights: Path | None = Field(

@@ -78,10 +78,24 @@ def test_train_detector_writes_weights_and_loss_curves(small_settings, tmp_path,
                      "--out", str(out)]) == 0
     assert "loss curves to" in capsys.readouterr().out
     assert load_checkpoint(out)[1]["loss"] == {"semantic": 1.0, "dice": 1.0, "center": 1.0, "offset": 1.0,
-                                               "center_loss": "focal"}
+                                               "center_loss": "focal", "boundary": 1.0, "distill": 0.0}
     png = cv2.imread(str(out.with_suffix(".loss.png")))
     assert png is not None and png.shape[0] > 100 and png.std() > 5
     NetDetector(out).detect(np.zeros((96, 128, 3), np.uint8))
+
+    # on from it with a fresh contact head, held to it as the teacher of its categories
+    more = tmp_path / "segnet-contacts.safetensors"
+    assert cli.main(["train", "detector", "--steps", "1", "--batch", "2", "--sprites-per-model", "2",
+                     "--loader-workers", "0", "--threads", "1", "--width", "32", "--boundary", "--init", str(out),
+                     "--distill", str(out), "--out", str(more)]) == 0
+    meta = load_checkpoint(more)[1]
+    assert meta["config"]["boundary"] and meta["init"]["reinit"] == ["boundary_head."]
+    assert meta["distill"] == out.name and meta["loss"]["distill"] == 1.0
+    from workers.nets.segnet_codec import DecodeParams
+
+    cuts = NetDetector(more, params=DecodeParams(vote_radius=4.0, cut_threshold=0.5))
+    assert "+cuts(t0.5" in cuts.version
+    cuts.detect(np.zeros((96, 128, 3), np.uint8), max_objects=3)
 
 
 def test_eval_pose_and_bench_pose_take_the_same_options():

@@ -23,3 +23,21 @@ def test_plot_losses_writes_one_panel_per_loss(tmp_path):
     img = cv2.imread(str(plot_losses(log, tmp_path / "two.png", keys=["total", "bins"], smooth=10)))
     assert img.shape == (220, 2 * 420, 3)
     assert (img[:, 420:] < 250).any()  # the second panel is drawn, not padding
+
+
+def test_a_one_step_run_plots_its_values_as_dots(tmp_path):
+    """A run of one step (a smoke test, a resumed run's last step) still gets its picture; a log
+    with no loss values at all is a clear error, not numpy's."""
+    import numpy as np
+    import pytest
+
+    log = tmp_path / "one.log.jsonl"
+    log.write_text(json.dumps({"step": 1, "lr": 1e-3, "wall_s": 1.0, "total": 2.5, "center": 0.5}))
+    img = cv2.imread(str(plot_losses(log, tmp_path / "one.png")))
+    assert img.shape == (220, 2 * 420, 3)
+    dot = (np.abs(img.astype(int) - (180, 80, 20)).sum(-1) < 30).sum()
+    assert dot > 10  # the value's dot in the moving average's colour
+    empty = tmp_path / "none.log.jsonl"
+    empty.write_text(json.dumps({"step": 1, "lr": 1e-3, "wall_s": 1.0}))
+    with pytest.raises(ValueError, match="no finite values"):
+        plot_losses(empty, tmp_path / "none.png")

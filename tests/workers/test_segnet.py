@@ -233,3 +233,128 @@ def test_training_only_the_centre_head_keeps_the_rest_of_the_network(tmp_path):
     assert load_checkpoint(out)[1]["train_only"] == ["center_head"]
     with pytest.raises(ValueError, match="centre_head"):
         train(net, loss, data, params, tmp_path / "t.safetensors", {}, progress=False, train_only=("centre_head",))
+
+
+def test_contact_cells_mark_both_sides_of_where_two_objects_touch():
+    """The contact head's target: an object's cells with another object's cell among their eight
+    neighbours; the background's edge is none, nor are two objects a cell apart."""
+    from workers.nets.segnet_codec import contact_cells
+
+    inst = np.zeros((6, 9), np.int32)
+    inst[1:5, 1:4] = 1
+    inst[1:5, 4:7] = 2
+    got = contact_cells(inst)
+    want = np.zeros((6, 9), bool)
+    want[1:5, 3:5] = True  # column 3 (object 1) and column 4 (object 2)
+    assert np.array_equal(got, want)
+    inst[:, 4] = 0  # a gap of one cell: no contact
+    assert not contact_cells(inst).any()
+    # encode samples the full-size instance map per block, then marks the contacts
+    full = np.zeros((64, 128), np.int32)
+    full[10:54, 10:64] = 1
+    full[10:54, 64:118] = 2
+    b = encode(full, (full > 0).astype(np.uint8))["boundary"][0]
+    assert set(np.flatnonzero(b.any(0))) == {15, 16}  # the cells either side of x = 64 (cell 16 starts there)
+
+
+def test_boundary_loss_by_hand():
+    """Class-balanced BCE: half the mean over contact cells plus half the mean over the rest. At
+    logit 0 every cell costs ln 2, so ln 2; with the non-contact cells right and sure, half the
+    contact cells' ln 2; ignored cells (invalid) cost nothing."""
+    from workers.nets.segnet import boundary_loss
+
+    target = torch.zeros(1, 1, 4, 4)
+    target[0, 0, 1, 1:3] = 1.0
+    valid = torch.ones(1, 1, 4, 4, dtype=torch.bool)
+    assert boundary_loss(torch.zeros_like(target), target, valid).item() == pytest.approx(np.log(2), rel=1e-6)
+    sure_negatives = torch.where(target > 0, torch.tensor(0.0), torch.tensor(-30.0))
+    assert boundary_loss(sure_negatives, target, valid).item() == pytest.approx(0.5 * np.log(2), rel=1e-6)
+    valid[0, 0, 1, 1:3] = False  # contacts ignored: no positive term at all
+    assert boundary_loss(sure_negatives, target, valid).item() == pytest.approx(0.0, abs=1e-9)
+
+
+def test_decode_cuts_merged_neighbours_along_their_contact():
+    """Two touching objects with one centre and every offset pointing at it (so the votes cannot
+    part them): the contact map cuts the instance in two. The cut part is scored by its own
+    (low) heat; a lone object, or parts of one category when the category test is on, stay whole."""
+    inst = np.zeros((64, 128), np.int32)
+    inst[10:54, 10:64] = 1
+    inst[10:54, 64:118] = 2
+    t = encode(inst, inst.astype(np.uint8))
+    t["center"][0, :, 16:] = 0.0
+    one = encode((inst > 0).astype(np.int32), inst.astype(np.uint8))  # offsets of one object over both
+    sem, center, _ = _perfect_logits(t, 3)
+    offsets = one["offset"]
+    contact = np.where(t["boundary"] > 0, 6.0, -6.0).astype(np.float32)
+    (merged,) = decode(sem, center, offsets, out_hw=inst.shape, boundary_logits=contact)  # cuts off: one
+    cut = DecodeParams(cut_threshold=0.5)
+    out = decode(sem, center, offsets, out_hw=inst.shape, params=cut, boundary_logits=contact)
+    assert len(out) == 2
+    for k in (1, 2):
+        d = max(out, key=lambda d: (d.mask & (inst == k)).sum())
+        assert (d.mask & (inst == k)).sum() / (d.mask | (inst == k)).sum() > 0.85
+        assert int(np.argmax(d.category_probs)) == k - 1
+    assert out[0].mask[:, :64].sum() > out[0].mask[:, 64:].sum()  # the peak's side is the stronger
+    (no_map,) = decode(sem, center, offsets, out_hw=inst.shape, params=cut)  # a network without the head
+    assert np.array_equal(no_map.mask, merged.mask)
+    # one category on both sides and the category test on: not cut
+    s1, c1, _ = _perfect_logits(encode(inst, (inst > 0).astype(np.uint8)), 2)
+    same = DecodeParams(cut_threshold=0.5, cut_other_category=True)
+    assert len(decode(s1, c1, offsets, out_hw=inst.shape, params=same, boundary_logits=contact)) == 1
+    assert len(decode(sem, center, offsets, out_hw=inst.shape, params=same, boundary_logits=contact)) == 2
+    # a contact line that leaves one side too small (a sliver under cut_min_frac) cuts nothing
+    small = DecodeParams(cut_threshold=0.5, cut_min_frac=0.6)
+    assert len(decode(sem, center, offsets, out_hw=inst.shape, params=small, boundary_logits=contact)) == 1
+
+
+def test_a_contact_head_starts_afresh_on_a_checkpoint_without_one():
+    from workers.nets.weights import SHIPPED_DIR
+    from workers.training.loop import warm_start
+
+    shipped = SHIPPED_DIR / "segnet-v1.safetensors"
+    sd, meta = load_checkpoint(shipped)
+    config = SegNetConfig.from_dict({**meta["config"], "boundary": True})
+    model = SegNet(config)
+    with pytest.raises(ValueError):
+        warm_start(model, shipped, "segnet", config)
+    warm_start(model, shipped, "segnet", config, may_differ=("boundary",), reinit=("boundary_head.",))
+    got = model.state_dict()
+    assert all(torch.equal(got[k], v) for k, v in sd.items())
+    assert any(k.startswith("boundary_head.") for k in got)
+    assert model(torch.zeros(1, 3, 64, 96))["boundary"].shape == (1, 1, 16, 24)
+
+
+def test_semantic_distill_loss_by_hand():
+    """KL(teacher || student) per cell: a teacher at (0.25, 0.75) against a uniform student costs
+    0.25 ln(0.25 / 0.5) + 0.75 ln(0.75 / 0.5) = 0.1308; a student equal to its teacher nothing;
+    invalid cells are left out of the mean."""
+    from workers.nets.segnet import semantic_distill_loss
+
+    teacher = torch.zeros(1, 2, 2, 2)
+    teacher[:, 1] = np.log(3.0)
+    valid = torch.ones(1, 2, 2, dtype=torch.bool)
+    want = 0.25 * np.log(0.5) + 0.75 * np.log(1.5)
+    assert semantic_distill_loss(torch.zeros_like(teacher), teacher, valid).item() == pytest.approx(want, rel=1e-5)
+    assert semantic_distill_loss(teacher.clone(), teacher, valid).item() == pytest.approx(0.0, abs=1e-7)
+    student = torch.zeros_like(teacher)
+    student[0, :, 0, 0] = torch.tensor([5.0, -5.0])  # far off in one cell, which is then ignored
+    valid[0, 0, 0] = False
+    assert semantic_distill_loss(student, teacher, valid).item() == pytest.approx(want, rel=1e-5)
+
+
+def test_training_loss_holds_the_student_to_its_teachers_semantic_map():
+    from workers.training.train_detector import _loss
+
+    torch.manual_seed(0)
+    net = SegNet(SegNetConfig(categories=("a", "b"), width=16)).eval()
+    inst, sem = _two_boxes(64, 96)
+    batch = (torch.rand(1, 3, 64, 96) * 255, {k: torch.from_numpy(v)[None] for k, v in encode(inst, sem).items()})
+    w = SegNetLossWeights(distill=2.0)
+    same = _loss(net, batch, w, teacher=net)
+    assert same["distill"].item() == pytest.approx(0.0, abs=1e-6)
+    other = SegNet(SegNetConfig(categories=("a", "b"), width=16)).eval()
+    got = _loss(net, batch, w, teacher=other)
+    assert got["distill"].item() > 1e-4
+    plain = _loss(net, batch, SegNetLossWeights())
+    assert "distill" not in plain
+    assert got["total"].item() == pytest.approx(plain["total"].item() + 2.0 * got["distill"].item(), rel=1e-5)

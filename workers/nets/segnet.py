@@ -5,7 +5,10 @@ One forward pass of a MobileNetV3 backbone and a small FPN decoder gives, at 1/4
 * ``semantic`` (B, C + 1, h, w) logits: background (index 0) or one of the C catalog categories;
 * ``center`` (B, 1, h, w) heatmap logits: a Gaussian peak at each instance's mask centroid;
 * ``offset`` (B, 2, h, w): per pixel, (dy, dx) to its instance's centroid, in units of the output
-  map's short side (so the values stay O(1) whatever the input size).
+  map's short side (so the values stay O(1) whatever the input size);
+* ``boundary`` (B, 1, h, w) logits, only with ``config.boundary``: the cells where one object
+  touches another (not the background), so the decoding can cut two neighbours that came out
+  as one instance along the line between them.
 
 Instances are read off by grouping foreground pixels to the nearest predicted centre
 (``workers.nets.segnet_decode``): overlapping objects of one category stay apart, which a
@@ -33,6 +36,7 @@ class SegNetConfig(JsonConfig):
     width: int = 64  # decoder channels
     input_long_side: int = 384  # inference resizes the photo's long side to this (training scenes: 256 x 192)
     center_depth: int = 1  # separable convolutions of the centre head; the ones after the first dilated 2, 4, ...
+    boundary: bool = False  # a head for the cells where two objects touch (older checkpoints have none)
     version: str = "segnet-1"
 
 
@@ -68,6 +72,9 @@ class SegNet(nn.Module):
         self.center_head = nn.Sequential(*(_sep_conv(w, w, 2 ** k) for k in range(config.center_depth)), nn.Conv2d(w, 1, 1))
         self.offset_head = nn.Sequential(_sep_conv(w, w), nn.Conv2d(w, 2, 1))
         nn.init.constant_(self.center_head[-1].bias, -4.0)  # start with "no centre anywhere"
+        if config.boundary:
+            self.boundary_head = nn.Sequential(_sep_conv(w, w), nn.Conv2d(w, 1, 1))
+            nn.init.constant_(self.boundary_head[-1].bias, -3.0)  # rare: most cells are no contact
         self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1) * 255)
         self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1) * 255)
 
@@ -95,7 +102,10 @@ class SegNet(nn.Module):
             lat = self.lateral[k](feats[k])
             y = F.interpolate(y, size=lat.shape[-2:], mode="bilinear", align_corners=False) + lat
             y = self.smooth[k](y)
-        return {"semantic": self.sem_head(y), "center": self.center_head(y), "offset": self.offset_head(y)}
+        out = {"semantic": self.sem_head(y), "center": self.center_head(y), "offset": self.offset_head(y)}
+        if self.config.boundary:
+            out["boundary"] = self.boundary_head(y)
+        return out
 
 
 def load_backbone(model: SegNet, path: str) -> list[str]:
@@ -122,6 +132,8 @@ class SegNetLossWeights:
     center: float | None = None  # None: the centre loss's own weight (_CENTER_WEIGHT)
     offset: float = 1.0
     center_loss: str = "mse"  # or "focal": CenterNet's penalty-reduced focal loss, one peak a centre
+    boundary: float = 1.0  # the contact head's class-balanced BCE (networks with config.boundary)
+    distill: float = 0.0  # > 0: KL from a teacher's semantic softmax (target "teacher_semantic"), which holds its categories
 
     def __post_init__(self):
         if self.center_loss not in _CENTER_WEIGHT:
@@ -144,9 +156,19 @@ def center_focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float =
     return (pos_loss + neg_loss) / pos.sum().clamp(min=1)
 
 
+def boundary_loss(logits: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """Class-balanced BCE (as HED's edges): the mean over contact cells and the mean over the
+    other valid cells, halved, so the few contact cells weigh as much as the rest of the photo."""
+    bce = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
+    pos, neg = (target > 0.5) & valid, (target <= 0.5) & valid
+    pos_term = bce[pos].mean() if pos.any() else bce.new_zeros(())
+    return 0.5 * pos_term + 0.5 * bce[neg].mean()
+
+
 def segnet_loss(out: dict, target: dict, w: SegNetLossWeights | None = None) -> dict[str, torch.Tensor]:
     """Losses of one batch. target: semantic (B, h, w) long (255 = ignore), center (B, 1, h, w) in
-    0..1, offset (B, 2, h, w), offset_weight (B, 1, h, w) (1 on instance pixels)."""
+    0..1, offset (B, 2, h, w), offset_weight (B, 1, h, w) (1 on instance pixels), boundary
+    (B, 1, h, w) 0/1 (used when the network has the contact head)."""
     w = w or SegNetLossWeights()
     sem = target["semantic"]
     ce = F.cross_entropy(out["semantic"], sem, ignore_index=255)
@@ -163,4 +185,19 @@ def segnet_loss(out: dict, target: dict, w: SegNetLossWeights | None = None) -> 
     off = (F.smooth_l1_loss(out["offset"], target["offset"], reduction="none", beta=0.02) * ow).sum() / ow.sum().clamp(min=1.0)
     parts = {"semantic": ce, "dice": dice.mean(), "center": center, "offset": off}
     total = w.semantic * ce + w.dice * dice.mean() + w.center * center + w.offset * off
+    if "boundary" in out:
+        parts["boundary"] = boundary_loss(out["boundary"], target["boundary"], (sem != 255)[:, None])
+        total = total + w.boundary * parts["boundary"]
+    if w.distill > 0 and "teacher_semantic" in target:
+        parts["distill"] = semantic_distill_loss(out["semantic"], target["teacher_semantic"], sem != 255)
+        total = total + w.distill * parts["distill"]
     return {"total": total, **parts}
+
+
+def semantic_distill_loss(student: torch.Tensor, teacher: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """KL(teacher || student) of the per-cell class softmax, the mean over valid cells (B, h, w):
+    a fine-tune that moves the features for the centres keeps the teacher's categories and masks
+    (Hinton et al., 2015, at temperature 1)."""
+    log_t = F.log_softmax(teacher, 1)
+    kl = (log_t.exp() * (log_t - F.log_softmax(student, 1))).sum(1)
+    return kl[valid].mean() if valid.any() else kl.new_zeros(())

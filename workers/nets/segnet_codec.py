@@ -17,7 +17,8 @@ IGNORE = 255
 
 def encode(instances: np.ndarray, semantic: np.ndarray, sigma: float = 2.0) -> dict[str, np.ndarray]:
     """instances (H, W) int (0 = none), semantic (H, W) uint8 -> float32/int64 targets at 1/STRIDE:
-    semantic (h, w), center (1, h, w), offset (2, h, w), offset_weight (1, h, w)."""
+    semantic (h, w), center (1, h, w), offset (2, h, w), offset_weight (1, h, w), boundary
+    (1, h, w): 1 on an object's cells next to (3 x 3) another object's (contact_cells)."""
     H, W = instances.shape
     h, w = H // STRIDE, W // STRIDE
     c = (STRIDE - 1) // 2 + 1  # sample the block's centre pixel (1.5 -> 2 for stride 4)
@@ -38,7 +39,20 @@ def encode(instances: np.ndarray, semantic: np.ndarray, sigma: float = 2.0) -> d
         offset[0][m] = (cy - yy[m]) / norm
         offset[1][m] = (cx - xx[m]) / norm
         weight[m] = 1.0
-    return {"semantic": sem, "center": center[None], "offset": offset, "offset_weight": weight[None]}
+    return {"semantic": sem, "center": center[None], "offset": offset, "offset_weight": weight[None],
+            "boundary": contact_cells(inst).astype(np.float32)[None]}
+
+
+def contact_cells(inst: np.ndarray) -> np.ndarray:
+    """(h, w) instance ids (0 = background) -> bool: the object cells with a cell of another
+    object among their 8 neighbours (both sides of where two objects touch; the background's
+    edge is not one: the semantic map has it)."""
+    ids = inst.astype(np.float32)
+    kernel = np.ones((3, 3), np.uint8)
+    larger = cv2.dilate(ids, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0) > ids
+    fg_ids = np.where(inst > 0, ids, np.float32(1e9))
+    smaller = cv2.erode(fg_ids, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=1e9) < ids
+    return (inst > 0) & (larger | smaller)
 
 
 @dataclass
@@ -61,6 +75,10 @@ class DecodeParams:
     vote_radius: float = 0.0  # > 0 (cells): foreground whose offsets point this far from every peak votes for a centre the heatmap missed
     vote_min_cells: int = 40  # ... which is added when at least this many cells vote within vote_radius of it
     vote_other_category: bool = True  # ... and when its voters' category is not that of the instance they would join
+    cut_threshold: float = 0.0  # > 0: an instance is cut along its cells of at least this contact probability ...
+    cut_min_frac: float = 0.2  # ... into the parts left that hold at least this share of it ...
+    cut_min_cells: int = 20  # ... and this many cells
+    cut_other_category: bool = False  # ... only when two of those parts are named different categories
 
 
 def _main_parts(cells: np.ndarray, min_frac: float) -> np.ndarray:
@@ -140,11 +158,54 @@ def _voted_centres(fg: np.ndarray, ty: np.ndarray, tx: np.ndarray, peaks: list, 
     return found
 
 
+def _cut_at_contacts(labels: np.ndarray, centers: list, heat: np.ndarray, prob: np.ndarray, contact: np.ndarray,
+                     params: DecodeParams) -> list:
+    """Two neighbours decoded as one instance (one centre for both) parted where the contact head
+    says they touch: the instance's cells below cut_threshold fall into 4-connected parts; when
+    two or more hold cut_min_frac of it (and cut_min_cells), every cell of the instance goes to
+    the nearest such part. The part nearest the instance's centre keeps its label; each other
+    becomes a new instance (labels in place) centred on its heatmap maximum. Returns the centres."""
+    out = list(centers)
+    for k in range(1, len(centers) + 1):
+        cells = labels == k
+        n = int(cells.sum())
+        if n < 2 * params.cut_min_cells:
+            continue
+        inner = (cells & (contact < params.cut_threshold)).astype(np.uint8)
+        m, lab = cv2.connectedComponents(inner, connectivity=4)
+        sizes = np.bincount(lab[inner > 0], minlength=m)
+        big = [c for c in range(1, m) if sizes[c] >= max(params.cut_min_cells, params.cut_min_frac * n)]
+        if len(big) < 2:
+            continue
+        if params.cut_other_category and len({int(prob[1:, lab == c].mean(1).argmax()) for c in big}) < 2:
+            continue
+        seeds = np.isin(lab, big)
+        # each cell's nearest seed pixel (distance labels index the zero pixels of the input)
+        _, near = cv2.distanceTransformWithLabels((~seeds).astype(np.uint8), cv2.DIST_L2, 3,
+                                                  labelType=cv2.DIST_LABEL_PIXEL)
+        part_of = np.zeros(int(near.max()) + 1, np.int32)
+        part_of[near[seeds]] = lab[seeds]
+        part = np.where(cells, part_of[near], 0)
+        cy, cx = centers[k - 1][1]
+        keep = min(big, key=lambda c: float(np.min((np.argwhere(lab == c) - (cy, cx)) ** 2 @ np.ones(2))))
+        for c in big:
+            if c == keep:
+                continue
+            where = part == c
+            y, x = np.unravel_index(int(np.argmax(np.where(where, heat, -1.0))), heat.shape)
+            labels[where] = len(out) + 1
+            out.append((float(heat[y, x]), [int(y), int(x)]))
+    return out
+
+
 def decode(semantic_logits: np.ndarray, center_logits: np.ndarray, offset: np.ndarray, out_hw: tuple[int, int],
-           valid_hw: tuple[int, int] | None = None, params: DecodeParams = DecodeParams()) -> list[DecodedInstance]:
+           valid_hw: tuple[int, int] | None = None, params: DecodeParams = DecodeParams(),
+           boundary_logits: np.ndarray | None = None) -> list[DecodedInstance]:
     """Group foreground cells to the nearest predicted centre (Panoptic-DeepLab).
 
     semantic_logits (C+1, h, w), center_logits (1, h, w), offset (2, h, w) for one image;
+    boundary_logits (1, h, w): the contact head's, where the network has one (used with
+    params.cut_threshold > 0);
     valid_hw: the part of the map that covers the image (the rest is padding); out_hw: (H, W) of
     the masks returned, which cover exactly the valid part. Best score first.
     """
@@ -183,6 +244,9 @@ def decode(semantic_logits: np.ndarray, center_logits: np.ndarray, offset: np.nd
         labels[part & ~_main_parts(part, params.min_part_frac)] = 0
     if params.merge_contact > 0:
         centers = _merge_split_objects(labels, centers, prob, params.merge_contact)
+    if params.cut_threshold > 0 and boundary_logits is not None:
+        contact = 1.0 / (1.0 + np.exp(-boundary_logits[0, :h, :w].astype(np.float32)))
+        centers = _cut_at_contacts(labels, centers, heat, prob, contact, params)
     H, W = out_hw
     fg_full = cv2.resize(p_fg, (W, H), interpolation=cv2.INTER_LINEAR) > params.fg_threshold
     lab_full = cv2.resize(labels.astype(np.uint8 if labels.max() < 255 else np.float32), (W, H), interpolation=cv2.INTER_NEAREST)

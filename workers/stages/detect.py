@@ -105,7 +105,8 @@ def make_detector(settings) -> Detector:
         from workers.nets.segnet_codec import DecodeParams
         from workers.stages.mask_edges import EdgeSnap
 
-        params = DecodeParams(vote_radius=settings.detector_vote_radius)  # applied when several objects are wanted
+        params = DecodeParams(vote_radius=settings.detector_vote_radius,  # both applied when several objects are wanted
+                              cut_threshold=settings.detector_cut_threshold)
         return NetDetector(settings.detector_weights or default_weights(), device=settings.device, params=params,
                            refine_grabcut=settings.detector_refine and method != "net", refiner=refiner,
                            union=method == "union", edge_snap=EdgeSnap() if settings.mask_edge_snap else None,

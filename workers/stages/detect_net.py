@@ -87,6 +87,8 @@ class NetDetector:
             self.version += "+flip"
         if params.vote_radius > 0:
             self.version += f"+votes(r{params.vote_radius:g},n{params.vote_min_cells},several)"
+        if params.cut_threshold > 0 and self.config.boundary:
+            self.version += f"+cuts(t{params.cut_threshold:g},f{params.cut_min_frac:g},several)"
 
     # -- one forward pass ----------------------------------------------------------------------
     def _run(self, rgb: np.ndarray, several: bool = False) -> list:
@@ -108,13 +110,17 @@ class NetDetector:
         with torch.inference_mode():
             out = self.model(x)
         sem, ctr, off = (out[k].float().cpu().numpy() for k in ("semantic", "center", "offset"))
+        bnd = out["boundary"].float().cpu().numpy() if "boundary" in out else None
         h4, w4 = h_in // 4, w_in // 4
         if self.flip:  # offsets are (dy, dx): the mirror's dx changes sign
             sem, ctr, off = mirror_average(sem, h4, w4), mirror_average(ctr, h4, w4), mirror_average(off, h4, w4, negate=1)
+            bnd = None if bnd is None else mirror_average(bnd, h4, w4)
         else:
             sem, ctr, off = sem[0], ctr[0], off[0]
-        params = self.params if several else replace(self.params, vote_radius=0.0)
-        return decode(sem, ctr, off, (H, W), valid_hw=(h4, w4), params=params)
+            bnd = None if bnd is None else bnd[0]
+        # votes and cuts part neighbours; on one-object photos they cut the object as often
+        params = self.params if several else replace(self.params, vote_radius=0.0, cut_threshold=0.0)
+        return decode(sem, ctr, off, (H, W), valid_hw=(h4, w4), params=params, boundary_logits=bnd)
 
     def _instance(self, d, offset_xy=(0, 0), full_hw=None, clip_box=None) -> Instance | None:
         mask = d.mask

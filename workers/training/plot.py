@@ -30,7 +30,7 @@ def plot_losses(log_path: Path, out_png: Path, keys: list[str] | None = None, sm
         y = np.array([r.get(k, np.nan) for r in rows], float)
         img = np.full((H, W, 3), 255, np.uint8)
         ok = np.isfinite(y)
-        if ok.sum() < 2:
+        if not ok.any():
             continue
         lo, hi = np.percentile(y[ok], 1), np.percentile(y[ok], 99)
         hi = hi if hi > lo else lo + 1e-6
@@ -44,6 +44,8 @@ def plot_losses(log_path: Path, out_png: Path, keys: list[str] | None = None, sm
         cv2.polylines(img, [pts], False, (215, 215, 215), 1, cv2.LINE_AA)
         mpts = np.array([xy(s, v) for s, v in zip(steps[len(steps) - len(ma):], ma)], np.int32)
         cv2.polylines(img, [mpts], False, (180, 80, 20), 2, cv2.LINE_AA)
+        if len(mpts) == 1:  # a one-step run: its one value as a dot
+            cv2.circle(img, tuple(int(v) for v in mpts[0]), 3, (180, 80, 20), -1, cv2.LINE_AA)
         cv2.rectangle(img, (pad, pad), (W - pad, H - pad), (120, 120, 120), 1)
         cv2.putText(img, f"{k}  last {ma[-1]:.4g}", (pad, pad - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
         cv2.putText(img, f"{hi:.3g}", (2, pad + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (80, 80, 80), 1, cv2.LINE_AA)
@@ -51,6 +53,8 @@ def plot_losses(log_path: Path, out_png: Path, keys: list[str] | None = None, sm
         cv2.putText(img, f"step {int(steps[-1])}", (W - pad - 70, H - 12), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (80, 80, 80), 1,
                     cv2.LINE_AA)
         panels.append(img)
+    if not panels:
+        raise ValueError(f"{log_path} holds no finite values of {keys}")
     cols = 2
     while len(panels) % cols:
         panels.append(np.full((H, W, 3), 255, np.uint8))

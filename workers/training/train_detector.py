@@ -35,8 +35,11 @@ class SceneDataset(SeededSpriteDataset):
         return torch.from_numpy(image).permute(2, 0, 1).float(), {k: torch.from_numpy(v) for k, v in t.items()}
 
 
-def _loss(model, batch, weights: SegNetLossWeights):
+def _loss(model, batch, weights: SegNetLossWeights, teacher=None):
     images, targets = batch
+    if teacher is not None:  # its semantic map is a target (SegNetLossWeights.distill)
+        with torch.no_grad():
+            targets = {**targets, "teacher_semantic": teacher(images)["semantic"]}
     return segnet_loss(model(images), targets, weights)
 
 
@@ -44,25 +47,39 @@ def train_detector(catalog, out: Path, sprite_dir: Path, params: TrainParams = T
                    scene: SceneParams = SceneParams(), sprite_params: SpriteParams = SpriteParams(),
                    net: SegNetConfig | None = None, resume: bool = True, backbone_weights: str | None = None,
                    init_weights: str | None = None, progress: bool = True,
-                   loss: SegNetLossWeights = SegNetLossWeights(), train_only: tuple[str, ...] = ()) -> Path:
+                   loss: SegNetLossWeights = SegNetLossWeights(), train_only: tuple[str, ...] = (),
+                   distill_weights: str | None = None) -> Path:
     """init_weights: a SegNet checkpoint of the same config to continue from (loop.warm_start);
     train_only: the SegNet submodules trained (e.g. ("center_head",): a new centre loss on the
     start's features, its masks and categories unchanged); all when empty. A net whose
-    center_depth differs from the checkpoint's gets every other weight from it and a fresh centre head."""
+    center_depth differs from the checkpoint's gets every other weight from it and a fresh centre
+    head; one with a contact head (boundary) where the checkpoint has none, a fresh one.
+    distill_weights: a SegNet checkpoint (frozen) whose semantic softmax the run is held to
+    (loss.distill its weight; ~40 % more time a step for the teacher's forward pass)."""
     sprites, categories = sprite_run(catalog, sprite_dir, sprite_params, params, progress)
     net = SegNetConfig.from_dict({**(net or SegNetConfig()).to_dict(), "categories": tuple(categories)})
     model = SegNet(net)
     if backbone_weights:
         load_backbone(model, backbone_weights)
     init = None
-    if init_weights:  # a centre head of another depth starts afresh on the checkpoint's features
+    if init_weights:  # a head of another shape, or a new one, starts afresh on the checkpoint's features
         start = SegNetConfig.from_dict(load_checkpoint(init_weights, tensors=False)[1].get("config", {}))
-        deeper = start.center_depth != net.center_depth
-        init = warm_start(model, init_weights, "segnet", net, may_differ=("center_depth",) if deeper else (),
-                          reinit=("center_head.",) if deeper else ())
+        heads = {"center_depth": "center_head.", "boundary": "boundary_head."}
+        differ = tuple(f for f in heads if getattr(start, f) != getattr(net, f))
+        init = warm_start(model, init_weights, "segnet", net, may_differ=differ, reinit=tuple(heads[f] for f in differ))
     ds = SceneDataset(sprites, categories, scene, params.seed, params.steps * params.batch)
     meta = {"kind": "segnet", "config": net.to_dict(), "scene": asdict(scene), "sprites": asdict(sprite_params),
             "catalog_models": len(sprites), "loss": asdict(loss)}
-    return train(model, partial(_loss, weights=loss), ds, params, out, meta, resume=resume, progress=progress, desc="train detector",
-                 show=("total", "semantic", "center"), init=init, train_only=train_only)
+    teacher = None
+    if distill_weights and loss.distill > 0:
+        from workers.nets.weights import load_network
+
+        teacher, tconf = load_network(distill_weights, "segnet", SegNetConfig, SegNet, "cpu")
+        if tuple(tconf.categories) != tuple(categories):
+            raise ValueError(f"{distill_weights} names other categories than this catalog's: {tconf.categories}")
+        teacher.eval().requires_grad_(False)
+        meta["distill"] = Path(distill_weights).name
+    show = ("total", "semantic", "center") + (("boundary",) if net.boundary else ()) + (("distill",) if teacher else ())
+    return train(model, partial(_loss, weights=loss, teacher=teacher), ds, params, out, meta, resume=resume, progress=progress, desc="train detector",
+                 show=show, init=init, train_only=train_only)
 
