@@ -11,7 +11,7 @@ One forward pass of a MobileNetV3 backbone and a small FPN decoder gives, at 1/4
   as one instance along the line between them.
 
 Instances are read off by grouping foreground pixels to the nearest predicted centre
-(``workers.nets.segnet_decode``): overlapping objects of one category stay apart, which a
+(``workers.nets.segnet_codec.decode``): overlapping objects of one category stay apart, which a
 semantic map alone cannot do (Cheng et al., Panoptic-DeepLab, CVPR 2020).
 
 The backbone is torchvision's MobileNetV3 built without weights (nothing is downloaded); a
@@ -34,7 +34,7 @@ class SegNetConfig(JsonConfig):
     categories: tuple[str, ...] = ()  # class k + 1 of the semantic head is categories[k]
     backbone: str = "mobilenet_v3_large"  # or mobilenet_v3_small
     width: int = 64  # decoder channels
-    input_long_side: int = 384  # inference resizes the photo's long side to this (training scenes: 256 x 192)
+    input_long_side: int = 384  # inference resizes the photo's long side to this (v6 and later train on 384 x 288 scenes)
     center_depth: int = 1  # separable convolutions of the centre head; the ones after the first dilated 2, 4, ...
     boundary: bool = False  # a head for the cells where two objects touch (older checkpoints have none)
     version: str = "segnet-1"
