@@ -236,7 +236,9 @@ def cmd_bench(args) -> int:
         from workers.stages.detect import make_detector
 
         s = _settings()
-        s = s.model_copy(update={"detector": args.detector, "detector_weights": args.weights or s.detector_weights})
+        # --weights measures that network alone, whatever the request wants
+        s = s.model_copy(update={"detector": args.detector, "detector_weights": args.weights or s.detector_weights,
+                                 "detector_several": s.detector_several and not args.weights})
         evaluate_detector(Path(args.set), make_detector(s), limit=args.limit, hint=not args.no_hint,
                           misses=args.misses)
     elif args.action == "masks":
@@ -554,7 +556,8 @@ def build_parser() -> argparse.ArgumentParser:
     bd = bsub.add_parser("detect", help="detector alone: recall, precision, mask IoU, category, latency")
     bd.add_argument("--set", default="out/bench/default")
     bd.add_argument("--detector", default="net", choices=["net", "maskrcnn", "classical"])
-    bd.add_argument("--weights", help="weights file (default: the shipped one for net)")
+    bd.add_argument("--weights", help="weights file, measured alone (default for net: the shipped v6, and v9x "
+                                      "where several objects are wanted)")
     bd.add_argument("--limit", type=int)
     bd.add_argument("--no-hint", action="store_true", help="skip the client-bbox pass")
     bd.add_argument("--misses", action="store_true", help="also count why each missed object was missed")

@@ -60,10 +60,24 @@ class Settings(BaseSettings):
         default=4.0, description="net, when a request wants several objects (max_objects > 1): foreground cells "
                                  "(1/4 resolution) whose offsets point farther than this from every centre vote for "
                                  "a centre SegNet's heatmap missed (two neighbours that show one peak); 0: off")
+    detector_several: bool = Field(
+        default=True, description="net: a request that wants several objects (max_objects > 1) is detected by the "
+                                  "CADPOSE_DETECTOR_SEVERAL_WEIGHTS network, one that wants one by "
+                                  "CADPOSE_DETECTOR_WEIGHTS' (each the better at its job, measured: docs/BENCHMARKS.md)")
+    detector_several_weights: Path | None = Field(
+        default=None, description="net, with CADPOSE_DETECTOR_SEVERAL: that network's weights file (default: the "
+                                  "shipped SegNet v9x, trained on to part neighbours)")
     detector_cut_threshold: float = Field(
-        default=0.0, description="net, when a request wants several objects and the SegNet weights have a contact "
+        default=0.9, description="net, when a request wants several objects and the SegNet weights have a contact "
                                  "head (SegNetConfig.boundary): an instance is cut where that head's probability is at "
-                                 "least this, into parts of >= 20 % of it (two neighbours decoded as one); 0: off")
+                                 "least this, into the parts CADPOSE_DETECTOR_CUT_MIN_FRAC keeps (two neighbours decoded as one); 0: off")
+    detector_cut_min_frac: float = Field(
+        default=0.2, description="net, with CADPOSE_DETECTOR_CUT_THRESHOLD: the parts left by a cut are kept as "
+                                 "instances when at least two hold this fraction of the instance's cells")
+    detector_cut_other_category: bool = Field(
+        default=False, description="net, with CADPOSE_DETECTOR_CUT_THRESHOLD: an instance is cut only where two of "
+                                   "its parts are named different categories (keeps one-object photos whole, parts "
+                                   "fewer neighbours: docs/BENCHMARKS.md)")
     mask_refiner_weights: Path | None = Field(
         default=None, description="MaskNet weights file (default: the shipped MaskNet checkpoint)")
     pose_weights: Path | None = Field(

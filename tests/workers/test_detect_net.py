@@ -173,3 +173,75 @@ def test_votes_separate_neighbours_when_several_objects_are_wanted(env, small_se
         assert many >= one, index
         alone, several = alone + one, several + many
     assert several >= alone + 2, (alone, several)
+
+
+def test_several_object_requests_run_the_several_network_and_one_object_requests_the_first(env):
+    """NetDetector(several_weights=): a request that wants several objects is decoded from the
+    second network's maps, one that wants one (or gives a box) from the first's, each exactly as
+    that network alone would (same masks, scores, categories); the version names both."""
+    from workers.nets.segnet_codec import DecodeParams
+    from workers.stages.detect_net import default_several_weights
+
+    catalog, names, _ = env
+    params = DecodeParams(vote_radius=4.0, cut_threshold=0.9)
+    both = NetDetector(default_weights(), device="cpu", params=params, several_weights=default_several_weights())
+    first = NetDetector(default_weights(), device="cpu", params=params)
+    second = NetDetector(default_several_weights(), device="cpu", params=params)
+    assert "+several(segnet-v9x)" in both.version and "+cuts(t0.9" in both.version
+    assert "+several" not in first.version and "+cuts" not in first.version  # v6 has no contact head
+    same = NetDetector(default_weights(), device="cpu", several_weights=default_weights())
+    assert same.several_model is None  # the same file twice: one network
+
+    def key(found):
+        return [(f.bbox, f.score, f.category, f.mask.tobytes()) for f in found]
+
+    differ = 0
+    for seed, (name, a, e, i, _) in enumerate(CASES):
+        rgb = render_scene(catalog, names[name], a, e, i, seed=seed).rgb
+        assert key(both.detect(rgb, max_objects=3, wanted=1)) == key(first.detect(rgb, max_objects=3, wanted=1))
+        many = both.detect(rgb, max_objects=3)
+        assert key(many) == key(second.detect(rgb, max_objects=3))
+        differ += key(many) != key(first.detect(rgb, max_objects=3))
+        ys, xs = np.nonzero(render_scene(catalog, names[name], a, e, i, seed=seed).mask)
+        box = (xs.min() - 8.0, ys.min() - 8.0, xs.max() + 8.0, ys.max() + 8.0)
+        assert key(both.detect(rgb, hint_bbox=box)) == key(first.detect(rgb, hint_bbox=box))
+    assert differ >= 2, differ  # the two networks really differ on these photos (measured: 4 of 4)
+
+
+def test_a_several_network_with_other_categories_is_refused(tmp_path):
+    from workers.nets.segnet import SegNet, SegNetConfig
+    from workers.nets.weights import save_checkpoint
+
+    cfg = SegNetConfig(categories=("chair", "car"), backbone="mobilenet_v3_small", width=16)
+    path = save_checkpoint(tmp_path / "other.safetensors", SegNet(cfg).state_dict(),
+                           {"kind": "segnet", "config": cfg.to_dict()})
+    with pytest.raises(ValueError, match="other categories"):
+        NetDetector(default_weights(), device="cpu", several_weights=path)
+
+
+def test_the_default_detector_parts_neighbours_with_the_several_network(env, small_settings):
+    """The default settings (make_detector): on photos of 2-3 touching catalog objects (the
+    multi-object yardstick's generator, seed 11, scenes 0-29), asked for several objects, the
+    several-object network (v9x, votes and cuts) finds more of the true objects than the same
+    detector with CADPOSE_DETECTOR_SEVERAL off (v6 with votes). Measured: 50 -> 53 of 75."""
+    import cv2
+
+    from workers.bench.detect_eval import match_detections
+    from workers.bench.make import sample_models
+    from workers.bench.make_multi import make_multi_sample
+    from workers.stages.detect import make_detector
+
+    catalog, _, _ = env
+    assert small_settings.detector_several and small_settings.detector_several_weights is None
+    det = make_detector(small_settings)
+    v6 = make_detector(small_settings.model_copy(update={"detector_several": False}))
+    assert "+several(segnet-v9x)" in det.version and "+several" not in v6.version
+    models = sample_models(catalog)
+    old = new = n_gt = 0
+    for index in range(30):
+        jpg, _, _, rec = make_multi_sample(models, seed=11, index=index)
+        rgb = cv2.cvtColor(cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        n_gt += len(rec["objects"])
+        old += len(match_detections(v6.detect(rgb, max_objects=3), rec["objects"]))
+        new += len(match_detections(det.detect(rgb, max_objects=3), rec["objects"]))
+    assert new >= old + 2, (old, new, n_gt)

@@ -92,7 +92,7 @@ def make_detector(settings) -> Detector:
 
         return ClassicalDetector()
     if kind == "net":
-        from workers.stages.detect_net import NetDetector, default_weights
+        from workers.stages.detect_net import NetDetector, default_several_weights, default_weights
 
         method = settings.mask_refiner
         if method not in ("grabcut", "net", "net+grabcut", "union"):
@@ -106,11 +106,15 @@ def make_detector(settings) -> Detector:
         from workers.stages.mask_edges import EdgeSnap
 
         params = DecodeParams(vote_radius=settings.detector_vote_radius,  # both applied when several objects are wanted
-                              cut_threshold=settings.detector_cut_threshold)
+                              cut_threshold=settings.detector_cut_threshold,
+                              cut_min_frac=settings.detector_cut_min_frac,
+                              cut_other_category=settings.detector_cut_other_category)
         return NetDetector(settings.detector_weights or default_weights(), device=settings.device, params=params,
                            refine_grabcut=settings.detector_refine and method != "net", refiner=refiner,
                            union=method == "union", edge_snap=EdgeSnap() if settings.mask_edge_snap else None,
-                           flip=settings.detector_flip, runtime=settings.net_runtime)
+                           flip=settings.detector_flip, runtime=settings.net_runtime,
+                           several_weights=(settings.detector_several_weights or default_several_weights())
+                           if settings.detector_several else None)
     if kind == "maskrcnn":
         from workers.stages.detect_maskrcnn import MaskRCNNConfig, MaskRCNNDetector
 

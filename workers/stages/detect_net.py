@@ -5,6 +5,10 @@ sides multiples of 4) and padded to multiples of 32; instances are decoded at 1/
 (Panoptic-DeepLab grouping) and their masks upsampled to the work image (foreground probability
 bilinearly, so outlines are smooth).
 
+A request that wants several objects can be detected by a second SegNet (``several_weights``,
+by default v9x, whose contact head cuts merged neighbours apart); one-object requests and client
+boxes always use the first (v6), which is better alone (measured: docs/BENCHMARKS.md "Two networks").
+
 SegNet finds the objects and names their category; each mask is then re-segmented
 (CADPOSE_DETECTOR_REFINE, CADPOSE_MASK_REFINER), by default twice, both started from SegNet's own
 mask, and united (``union``): GrabCut (``refine_grabcut``, workers/stages/mask_refine.py) follows
@@ -52,16 +56,33 @@ def default_weights() -> Path:
     return SHIPPED_DIR / "segnet-v6.safetensors"
 
 
+def default_several_weights() -> Path:
+    return SHIPPED_DIR / "segnet-v9x.safetensors"
+
+
+def _segnet(weights: str | Path, device: str, runtime: str) -> tuple:
+    """(runnable model, SegNetConfig, torch device) of a SegNet weights file."""
+    model, config = load_network(weights, "segnet", SegNetConfig, SegNet, device)
+    dev = next(model.parameters()).device
+    example = torch.rand(1, 3, 288, 384, generator=torch.Generator().manual_seed(0)) * 255
+    # ONNX Runtime (or BN folded, channels-last): 2-4x on the CPU, the same outputs; any photo shape
+    return fast_cpu(model, example, runtime=runtime, dynamic={0: "batch", 2: "height", 3: "width"}), config, dev
+
+
 class NetDetector:
     def __init__(self, weights: str | Path, device: str = "auto", params: DecodeParams = DecodeParams(),
                  hint_margin: float = 0.5, hint_grabcut: bool = True, refine_grabcut: bool = False, refiner=None,
                  union: bool = False, edge_snap: EdgeSnap | None = None, flip: bool = False,
-                 runtime: str = "auto"):
-        self.model, self.config = load_network(weights, "segnet", SegNetConfig, SegNet, device)
-        self.device = next(self.model.parameters()).device
-        example = torch.rand(1, 3, 288, 384, generator=torch.Generator().manual_seed(0)) * 255
-        # ONNX Runtime (or BN folded, channels-last): 2-4x on the CPU, the same outputs; any photo shape
-        self.model = fast_cpu(self.model, example, runtime=runtime, dynamic={0: "batch", 2: "height", 3: "width"})
+                 runtime: str = "auto", several_weights: str | Path | None = None):
+        self.model, self.config, self.device = _segnet(weights, device, runtime)
+        # a second network for requests that want several objects (measured: one trained on to part
+        # neighbours finds more of them and loses one-object photos, so each request gets the better one)
+        self.several_model = self.several_config = None
+        if several_weights is not None and Path(several_weights).resolve() != Path(weights).resolve():
+            self.several_model, self.several_config, _ = _segnet(several_weights, device, runtime)
+            if list(self.several_config.categories) != list(self.config.categories):
+                raise ValueError(f"{several_weights} names other categories than {weights}: "
+                                 f"{self.several_config.categories} vs {self.config.categories}")
         self.params = params
         self.flip = flip  # SegNet's maps averaged with its mirror image's (measured: docs/BENCHMARKS.md)
         self.hint_margin = hint_margin
@@ -85,19 +106,25 @@ class NetDetector:
             self.version += f"+edges(r{edge_snap.radius_frac:g})"
         if flip:
             self.version += "+flip"
+        if self.several_model is not None:
+            self.version += f"+several({Path(several_weights).stem})"
         if params.vote_radius > 0:
             self.version += f"+votes(r{params.vote_radius:g},n{params.vote_min_cells},several)"
-        if params.cut_threshold > 0 and self.config.boundary:
-            self.version += f"+cuts(t{params.cut_threshold:g},f{params.cut_min_frac:g},several)"
+        if params.cut_threshold > 0 and (self.several_config or self.config).boundary:
+            self.version += (f"+cuts(t{params.cut_threshold:g},f{params.cut_min_frac:g}"
+                             + (",other-category" if params.cut_other_category else "") + ",several)")
 
     # -- one forward pass ----------------------------------------------------------------------
     def _run(self, rgb: np.ndarray, several: bool = False) -> list:
         """Decoded instances of rgb (h, w, 3), masks at rgb's size. several: the caller wants more
         than one object, so the offsets' votes may add centres the heatmap missed (measured: they
         separate neighbours, and on one-object photos cut as many objects as they free from
-        occluders)."""
+        occluders); it runs the several-object network when there is one."""
+        model, config = self.model, self.config
+        if several and self.several_model is not None:
+            model, config = self.several_model, self.several_config
         H, W = rgb.shape[:2]
-        side = self.config.input_long_side
+        side = config.input_long_side
         s = side / max(H, W)
         h_in, w_in = max(32, int(round(H * s / 4)) * 4), max(32, int(round(W * s / 4)) * 4)
         small = cv2.resize(rgb, (w_in, h_in), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
@@ -108,7 +135,7 @@ class NetDetector:
             pad[1, :h_in, :w_in] = small[:, ::-1]
         x = torch.from_numpy(pad).permute(0, 3, 1, 2).to(self.device)
         with torch.inference_mode():
-            out = self.model(x)
+            out = model(x)
         sem, ctr, off = (out[k].float().cpu().numpy() for k in ("semantic", "center", "offset"))
         bnd = out["boundary"].float().cpu().numpy() if "boundary" in out else None
         h4, w4 = h_in // 4, w_in // 4
