@@ -33,6 +33,9 @@ class Settings(BaseSettings):
     # Meshes.
     max_mesh_faces: int = 2_000_000
     render_max_faces: int = 50_000
+    raw_depth: bool = Field(
+        default=True, description="depth-only and placed-candidate colour renders in raw OpenGL "
+                                  "(cad_store/depth_gl.py, ~2x faster); false: through pyrender")
     # Default catalog seeded into an empty data dir.
     seed_default_catalog: bool = True
     device: str = Field(default="auto", description="auto | cpu | cuda")

@@ -74,7 +74,9 @@ class Renderer:
         if self._renderer is None:
             _import_torchvision_first()
             self._renderer = self._pyrender.OffscreenRenderer(width, height)
-            if os.environ.get("CADPOSE_RAW_DEPTH", "true").lower() not in ("0", "false", "no"):
+            from app.settings import Settings
+
+            if Settings().raw_depth:
                 try:
                     from cad_store.depth_gl import DepthRenderer
 
