@@ -73,7 +73,8 @@ class Settings(BaseSettings):
     detector_cut_threshold: float = Field(
         default=0.9, description="net, when a request wants several objects and the SegNet weights have a contact "
                                  "head (SegNetConfig.boundary): an instance is cut where that head's probability is at "
-                                 "least this, into the parts CADPOSE_DETECTOR_CUT_MIN_FRAC keeps (two neighbours decoded as one); 0: off")
+                                 "least this, into the parts CADPOSE_DETECTOR_CUT_MIN_FRAC keeps (two neighbours "
+                                 "decoded as one); 0: off")
     detector_cut_min_frac: float = Field(
         default=0.2, description="net, with CADPOSE_DETECTOR_CUT_THRESHOLD: the parts left by a cut are kept as "
                                  "instances when at least two hold this fraction of the instance's cells")
