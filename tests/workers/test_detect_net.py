@@ -197,12 +197,13 @@ def test_several_object_requests_run_the_several_network_and_one_object_requests
 
     differ = 0
     for seed, (name, a, e, i, _) in enumerate(CASES):
-        rgb = render_scene(catalog, names[name], a, e, i, seed=seed).rgb
+        scene = render_scene(catalog, names[name], a, e, i, seed=seed)
+        rgb = scene.rgb
         assert key(both.detect(rgb, max_objects=3, wanted=1)) == key(first.detect(rgb, max_objects=3, wanted=1))
         many = both.detect(rgb, max_objects=3)
         assert key(many) == key(second.detect(rgb, max_objects=3))
         differ += key(many) != key(first.detect(rgb, max_objects=3))
-        ys, xs = np.nonzero(render_scene(catalog, names[name], a, e, i, seed=seed).mask)
+        ys, xs = np.nonzero(scene.mask)
         box = (xs.min() - 8.0, ys.min() - 8.0, xs.max() + 8.0, ys.max() + 8.0)
         assert key(both.detect(rgb, hint_bbox=box)) == key(first.detect(rgb, hint_bbox=box))
     assert differ >= 2, differ  # the two networks really differ on these photos (measured: 4 of 4)
