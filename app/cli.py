@@ -174,6 +174,13 @@ def cmd_cache(args) -> int:
 
 
 # -- estimate ------------------------------------------------------------------------------------
+def _at_least_one(text: str) -> int:
+    k = int(text)
+    if k < 1:
+        raise argparse.ArgumentTypeError(f"{k}: must be at least 1")
+    return k
+
+
 def _parse_intrinsics(text: str | None):
     from app.schemas import Intrinsics
 
@@ -356,8 +363,8 @@ def cmd_train(args) -> int:
 
             banks = [render_scenes(_catalog(), s.data_dir / "train" / "rendered-scenes", args.rendered_scenes)]
             if args.rendered_multi:
-                banks.append(render_scenes(_catalog(), s.data_dir / "train" / "rendered-multi", args.rendered_multi,
-                                           multi=True))
+                multi = render_scenes(_catalog(), s.data_dir / "train" / "rendered-multi", args.rendered_multi, multi=True)
+                banks += [multi] * args.rendered_multi_weight  # a bank listed k times is drawn k times as often
             scene = replace(scene, rendered_dirs=tuple(map(str, banks)), rendered_p=scene.rendered_p or 0.5)
         path = train_detector(_catalog(), out, s.data_dir / "train" / "sprites", params, sprite_params=sprites,
                               scene=scene, net=SegNetConfig(backbone=args.backbone, width=args.width, center_depth=args.center_depth,
@@ -365,7 +372,7 @@ def cmd_train(args) -> int:
                               resume=not args.no_resume,
                               backbone_weights=args.backbone_weights, init_weights=args.init,
                               loss=SegNetLossWeights(center_loss=args.center_loss, distill=args.distill_weight if args.distill else 0.0),
-                              train_only=tuple(args.train_only), distill_weights=args.distill)
+                              train_only=tuple(args.train_only), distill_weights=args.distill, aux_weights=args.aux_from)
     elif args.what == "mask-refiner":
         from workers.nets.masknet import MaskNetConfig
         from workers.training.train_mask_refiner import train_mask_refiner
@@ -485,6 +492,8 @@ def build_parser() -> argparse.ArgumentParser:
     td.add_argument("--rendered-multi", type=int, default=0, metavar="N",
                     help="... and from N rendered scenes of 2-3 overlapping objects (the multi-object yardstick's "
                          "generator, under <data dir>/train/rendered-multi)")
+    td.add_argument("--rendered-multi-weight", type=_at_least_one, default=1, metavar="K",
+                    help="draw each multi-object scene K times as often as a one-object one (v9m's recipe: 3)")
     td.add_argument("--center-loss", default="mse", choices=["mse", "focal"],
                     help="the centre heatmap's loss: Panoptic-DeepLab's MSE (weight 200) or CenterNet's focal loss (weight 1)")
     td.add_argument("--center-depth", type=int, default=1, metavar="N",
@@ -497,6 +506,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a SegNet checkpoint whose semantic softmax the run is held to (KL, --distill-weight): "
                          "a fine-tune for the centres keeps its categories and masks")
     td.add_argument("--distill-weight", type=float, default=1.0)
+    td.add_argument("--aux-from", metavar="WEIGHTS",
+                    help="a PoseNet (or SegNet) checkpoint whose backbone runs beside SegNet's, frozen, fused into its "
+                         "decoder (SegNetConfig.aux_backbone): features trained on object crops, for the categories")
     td.add_argument("--train-only", nargs="+", default=[], metavar="MODULE",
                     help="train only these SegNet submodules (backbone, lateral, smooth, sem_head, center_head, "
                          "offset_head, boundary_head), the rest frozen with their batch-norm statistics: e.g. center_head with --init "

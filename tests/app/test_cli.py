@@ -1,5 +1,6 @@
 """The CLI on the small test catalog: catalog commands, estimate with overlay, error envelopes, training."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -87,8 +88,11 @@ def test_train_detector_writes_weights_and_loss_curves(small_settings, tmp_path,
     more = tmp_path / "segnet-contacts.safetensors"
     assert cli.main(["train", "detector", "--steps", "1", "--batch", "2", "--sprites-per-model", "2",
                      "--loader-workers", "0", "--threads", "1", "--width", "32", "--boundary", "--init", str(out),
-                     "--distill", str(out), "--out", str(more)]) == 0
+                     "--distill", str(out), "--rendered-scenes", "2", "--rendered-multi", "2", "--rendered-multi-weight", "3",
+                     "--out", str(more)]) == 0
     meta = load_checkpoint(more)[1]
+    banks = [Path(d).name for d in meta["scene"]["rendered_dirs"]]
+    assert banks == ["rendered-scenes"] + ["rendered-multi"] * 3  # drawn 3x as often
     assert meta["config"]["boundary"] and meta["init"]["reinit"] == ["boundary_head."]
     assert meta["distill"] == out.name and meta["loss"]["distill"] == 1.0
     from workers.nets.segnet_codec import DecodeParams

@@ -358,3 +358,44 @@ def test_training_loss_holds_the_student_to_its_teachers_semantic_map():
     plain = _loss(net, batch, SegNetLossWeights())
     assert "distill" not in plain
     assert got["total"].item() == pytest.approx(plain["total"].item() + 2.0 * got["distill"].item(), rel=1e-5)
+
+
+def test_an_aux_backbone_starts_at_the_network_it_joins_and_stays_frozen(tmp_path):
+    """`train detector --init X --aux-from posenet`: PoseNet's backbone loads into the aux backbone,
+    the zero-started fusion gives exactly X's outputs, and training moves the fusion while the aux
+    backbone's weights and batch-norm statistics stay PoseNet's; a backbone of another kind is refused."""
+    from functools import partial
+
+    from workers.nets.segnet import load_aux_backbone
+    from workers.nets.weights import SHIPPED_DIR
+    from workers.training.loop import TrainParams, train, warm_start
+    from workers.training.train_detector import _loss
+
+    shipped, pose = SHIPPED_DIR / "segnet-v1.safetensors", SHIPPED_DIR / "posenet-v7.safetensors"
+    sd, meta = load_checkpoint(shipped)
+    config = SegNetConfig.from_dict(meta["config"])
+    start = SegNet(config)
+    start.load_state_dict(sd)
+    fused = SegNet(SegNetConfig.from_dict({**meta["config"], "aux_backbone": "mobilenet_v3_small"}))
+    warm_start(fused, shipped, "segnet", fused.config, may_differ=("aux_backbone",), reinit=("aux.", "aux_lateral."))
+    assert load_aux_backbone(fused, pose) == "posenet-v7.safetensors"
+    pose_sd = load_state_dict(pose)
+    assert torch.equal(fused.aux[12][0].weight, pose_sd["backbone.12.0.weight"])
+    image = torch.rand(1, 3, 96, 128) * 255
+    with torch.no_grad():
+        a, b = start.eval()(image), fused.eval()(image)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+    aux_start = {k: v.clone() for k, v in fused.aux.state_dict().items()}
+    lateral_start = fused.aux_lateral[1].weight.clone()
+    inst, sem = _two_boxes(96, 128)
+    target = {k: torch.from_numpy(v) for k, v in encode(inst, sem).items()}
+    data = [(image[0], target)] * 4
+    train(fused, partial(_loss, weights=SegNetLossWeights(center_loss="focal")), data,
+          TrainParams(steps=2, batch=2, lr=1e-2, warmup=0, workers=0), tmp_path / "f.safetensors", {}, progress=False)
+    assert all(torch.equal(v, aux_start[k]) for k, v in fused.aux.state_dict().items())  # running stats too
+    assert not torch.equal(fused.aux_lateral[1].weight, lateral_start)
+
+    big = SegNet(SegNetConfig(categories=("a",), width=16, aux_backbone="mobilenet_v3_large"))
+    with pytest.raises(ValueError, match="aux_backbone"):
+        load_aux_backbone(big, pose)
