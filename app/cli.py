@@ -372,7 +372,7 @@ def cmd_train(args) -> int:
                               resume=not args.no_resume,
                               backbone_weights=args.backbone_weights, init_weights=args.init,
                               loss=SegNetLossWeights(center_loss=args.center_loss, distill=args.distill_weight if args.distill else 0.0),
-                              train_only=tuple(args.train_only), distill_weights=args.distill, aux_weights=args.aux_from)
+                              train_only=tuple(args.train_only), distill_weights=args.distill)
     elif args.what == "mask-refiner":
         from workers.nets.masknet import MaskNetConfig
         from workers.training.train_mask_refiner import train_mask_refiner
@@ -506,9 +506,6 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a SegNet checkpoint whose semantic softmax the run is held to (KL, --distill-weight): "
                          "a fine-tune for the centres keeps its categories and masks")
     td.add_argument("--distill-weight", type=float, default=1.0)
-    td.add_argument("--aux-from", metavar="WEIGHTS",
-                    help="a PoseNet (or SegNet) checkpoint whose backbone runs beside SegNet's, frozen, fused into its "
-                         "decoder (SegNetConfig.aux_backbone): features trained on object crops, for the categories")
     td.add_argument("--train-only", nargs="+", default=[], metavar="MODULE",
                     help="train only these SegNet submodules (backbone, lateral, smooth, sem_head, center_head, "
                          "offset_head, boundary_head), the rest frozen with their batch-norm statistics: e.g. center_head with --init "

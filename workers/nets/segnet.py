@@ -10,12 +10,6 @@ One forward pass of a MobileNetV3 backbone and a small FPN decoder gives, at 1/4
   touches another (not the background), so the decoding can cut two neighbours that came out
   as one instance along the line between them.
 
-With ``config.aux_backbone`` a second backbone runs beside the first, frozen: another network's
-features (PoseNet's, trained on object crops, know categories the detector's own do not: a linear
-probe per cell measured 18 % from SegNet's, 23 % from PoseNet's, 30 % from both). Its stride-16
-and -32 maps are added to the decoder's through 1 x 1 convolutions that start at zero, so a
-network warm-started from one without it starts with the same outputs.
-
 Instances are read off by grouping foreground pixels to the nearest predicted centre
 (``workers.nets.segnet_codec.decode``): overlapping objects of one category stay apart, which a
 semantic map alone cannot do (Cheng et al., Panoptic-DeepLab, CVPR 2020).
@@ -26,7 +20,6 @@ torchvision-format backbone state dict can be loaded from a file (``load_backbon
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import torch
 import torch.nn as nn
@@ -44,7 +37,6 @@ class SegNetConfig(JsonConfig):
     input_long_side: int = 384  # inference resizes the photo's long side to this (v6 and later train on 384 x 288 scenes)
     center_depth: int = 1  # separable convolutions of the centre head; the ones after the first dilated 2, 4, ...
     boundary: bool = False  # a head for the cells where two objects touch (older checkpoints have none)
-    aux_backbone: str = ""  # a second, frozen backbone (another network's, e.g. PoseNet's) fused into the decoder
     version: str = "segnet-1"
 
 
@@ -60,18 +52,6 @@ def _sep_conv(cin: int, cout: int, dilation: int = 1) -> nn.Sequential:
         nn.ReLU(inplace=True),
         nn.Conv2d(cin, cout, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True),
     )
-
-
-def _tapped(layers: nn.Sequential, taps: tuple[int, ...], x: torch.Tensor) -> list[torch.Tensor]:
-    """The outputs of layers[k] for k in taps (the layers after the last tap are not run)."""
-    out = []
-    for k, layer in enumerate(layers):
-        x = layer(x)
-        if k in taps:
-            out.append(x)
-        if k == taps[-1]:
-            break
-    return out
 
 
 class SegNet(nn.Module):
@@ -95,19 +75,6 @@ class SegNet(nn.Module):
         if config.boundary:
             self.boundary_head = nn.Sequential(_sep_conv(w, w), nn.Conv2d(w, 1, 1))
             nn.init.constant_(self.boundary_head[-1].bias, -3.0)  # rare: most cells are no contact
-        self.aux = None
-        if config.aux_backbone:
-            if config.aux_backbone not in _TAPS:
-                raise ValueError(f"unknown aux backbone {config.aux_backbone!r}; choose from {sorted(_TAPS)}")
-            self.aux_taps = _TAPS[config.aux_backbone][2:]  # stride 16 and 32: where categories live
-            self.aux = getattr(torchvision.models, config.aux_backbone)(weights=None).features[: self.aux_taps[-1] + 1]
-            self.aux.requires_grad_(False)
-            with torch.no_grad():
-                aux_chans = [f.shape[1] for f in self._aux_features(torch.zeros(1, 3, 64, 64))]
-            self.aux_lateral = nn.ModuleList(nn.Conv2d(c, w, 1) for c in aux_chans)
-            for conv in self.aux_lateral:  # zero: a warm start keeps its outputs until training uses them
-                nn.init.zeros_(conv.weight)
-                nn.init.zeros_(conv.bias)
         self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1) * 255)
         self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1) * 255)
 
@@ -117,51 +84,28 @@ class SegNet(nn.Module):
         return [f.shape[1] for f in feats]
 
     def _features(self, x: torch.Tensor) -> list[torch.Tensor]:
-        return _tapped(self.backbone, self.taps, x)
-
-    def _aux_features(self, x: torch.Tensor) -> list[torch.Tensor]:
-        return _tapped(self.aux, self.aux_taps, x)
-
-    def train(self, mode: bool = True):
-        super().train(mode)
-        if self.aux is not None:  # frozen: its batch-norm statistics stay the ones it was trained with
-            self.aux.eval()
-        return self
+        out = []
+        for k, layer in enumerate(self.backbone):
+            x = layer(x)
+            if k in self.taps:
+                out.append(x)
+            if k == self.taps[-1]:
+                break
+        return out
 
     def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
         """image: (B, 3, H, W) float RGB in 0..255, H and W multiples of 32."""
         x = (image - self.mean) / self.std
         feats = self._features(x)
-        lats = [lateral(f) for lateral, f in zip(self.lateral, feats)]
-        if self.aux is not None:
-            with torch.no_grad():
-                aux = self._aux_features(x)
-            for k, (conv, f) in enumerate(zip(self.aux_lateral, aux)):
-                lats[len(lats) - len(aux) + k] = lats[len(lats) - len(aux) + k] + conv(f)
-        y = lats[-1]
+        y = self.lateral[-1](feats[-1])
         for k in range(len(feats) - 2, -1, -1):  # top-down: 1/32 -> 1/4
-            lat = lats[k]
+            lat = self.lateral[k](feats[k])
             y = F.interpolate(y, size=lat.shape[-2:], mode="bilinear", align_corners=False) + lat
             y = self.smooth[k](y)
         out = {"semantic": self.sem_head(y), "center": self.center_head(y), "offset": self.offset_head(y)}
         if self.config.boundary:
             out["boundary"] = self.boundary_head(y)
         return out
-
-
-def load_aux_backbone(model: SegNet, path: str | Path) -> str:
-    """The backbone of a PoseNet or SegNet checkpoint (keys 'backbone.N...') into model.aux, which
-    must be the same architecture. Returns the checkpoint's file name (for the new one's meta)."""
-    from workers.nets.weights import load_checkpoint
-
-    sd, meta = load_checkpoint(path)
-    theirs = meta.get("config", {}).get("backbone")
-    if model.aux is None or theirs != model.config.aux_backbone:
-        raise ValueError(f"{path}: its backbone ({theirs}) is not this SegNet's aux_backbone ({model.config.aux_backbone!r})")
-    keep = {k[len("backbone."):]: v for k, v in sd.items() if k.startswith("backbone.")}
-    keep = {k: v for k, v in keep.items() if int(k.split(".")[0]) < len(model.aux)}  # past the last tap: unused
-    model.aux.load_state_dict(keep, strict=True)
-    return Path(path).name
 
 
 def load_backbone(model: SegNet, path: str) -> list[str]:

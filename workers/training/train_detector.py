@@ -8,7 +8,7 @@ from pathlib import Path
 
 import torch
 
-from workers.nets.segnet import SegNet, SegNetConfig, SegNetLossWeights, load_aux_backbone, load_backbone, segnet_loss
+from workers.nets.segnet import SegNet, SegNetConfig, SegNetLossWeights, load_backbone, segnet_loss
 from workers.nets.segnet_codec import encode
 from workers.nets.weights import load_checkpoint
 from workers.training.rendered_scenes import RenderedScenes
@@ -48,19 +48,14 @@ def train_detector(catalog, out: Path, sprite_dir: Path, params: TrainParams = T
                    net: SegNetConfig | None = None, resume: bool = True, backbone_weights: str | None = None,
                    init_weights: str | None = None, progress: bool = True,
                    loss: SegNetLossWeights = SegNetLossWeights(), train_only: tuple[str, ...] = (),
-                   distill_weights: str | None = None, aux_weights: str | None = None) -> Path:
+                   distill_weights: str | None = None) -> Path:
     """init_weights: a SegNet checkpoint of the same config to continue from (loop.warm_start);
     train_only: the SegNet submodules trained (e.g. ("center_head",): a new centre loss on the
     start's features, its masks and categories unchanged); all when empty. A net whose
     center_depth differs from the checkpoint's gets every other weight from it and a fresh centre
     head; one with a contact head (boundary) where the checkpoint has none, a fresh one.
     distill_weights: a SegNet checkpoint (frozen) whose semantic softmax the run is held to
-    (loss.distill its weight; ~40 % more time a step for the teacher's forward pass).
-    aux_weights: a PoseNet or SegNet checkpoint whose backbone becomes the frozen aux backbone
-    (net.aux_backbone, set from it); a start without one gets the fusion's zero convolutions."""
-    if aux_weights:
-        aux_name = load_checkpoint(aux_weights, tensors=False)[1].get("config", {}).get("backbone", "")
-        net = SegNetConfig.from_dict({**(net or SegNetConfig()).to_dict(), "aux_backbone": aux_name})
+    (loss.distill its weight; ~40 % more time a step for the teacher's forward pass)."""
     sprites, categories = sprite_run(catalog, sprite_dir, sprite_params, params, progress)
     net = SegNetConfig.from_dict({**(net or SegNetConfig()).to_dict(), "categories": tuple(categories)})
     model = SegNet(net)
@@ -69,12 +64,9 @@ def train_detector(catalog, out: Path, sprite_dir: Path, params: TrainParams = T
     init = None
     if init_weights:  # a head of another shape, or a new one, starts afresh on the checkpoint's features
         start = SegNetConfig.from_dict(load_checkpoint(init_weights, tensors=False)[1].get("config", {}))
-        heads = {"center_depth": ("center_head.",), "boundary": ("boundary_head.",), "aux_backbone": ("aux.", "aux_lateral.")}
+        heads = {"center_depth": "center_head.", "boundary": "boundary_head."}
         differ = tuple(f for f in heads if getattr(start, f) != getattr(net, f))
-        init = warm_start(model, init_weights, "segnet", net, may_differ=differ,
-                          reinit=tuple(p for f in differ for p in heads[f]))
-    if aux_weights:  # after the warm start, which leaves the aux backbone fresh when the start has none
-        aux_from = load_aux_backbone(model, aux_weights)
+        init = warm_start(model, init_weights, "segnet", net, may_differ=differ, reinit=tuple(heads[f] for f in differ))
     ds = SceneDataset(sprites, categories, scene, params.seed, params.steps * params.batch)
     meta = {"kind": "segnet", "config": net.to_dict(), "scene": asdict(scene), "sprites": asdict(sprite_params),
             "catalog_models": len(sprites), "loss": asdict(loss)}
@@ -87,8 +79,6 @@ def train_detector(catalog, out: Path, sprite_dir: Path, params: TrainParams = T
             raise ValueError(f"{distill_weights} names other categories than this catalog's: {tconf.categories}")
         teacher.eval().requires_grad_(False)
         meta["distill"] = Path(distill_weights).name
-    if aux_weights:
-        meta["aux_from"] = aux_from
     show = ("total", "semantic", "center") + (("boundary",) if net.boundary else ()) + (("distill",) if teacher else ())
     return train(model, partial(_loss, weights=loss, teacher=teacher), ds, params, out, meta, resume=resume, progress=progress, desc="train detector",
                  show=show, init=init, train_only=train_only)
