@@ -174,13 +174,6 @@ def cmd_cache(args) -> int:
 
 
 # -- estimate ------------------------------------------------------------------------------------
-def _at_least_one(text: str) -> int:
-    k = int(text)
-    if k < 1:
-        raise argparse.ArgumentTypeError(f"{k}: must be at least 1")
-    return k
-
-
 def _parse_intrinsics(text: str | None):
     from app.schemas import Intrinsics
 
@@ -338,6 +331,13 @@ def cmd_bench(args) -> int:
 
 
 # -- training ------------------------------------------------------------------------------------
+def _at_least_one(text: str) -> int:
+    k = int(text)
+    if k < 1:
+        raise argparse.ArgumentTypeError(f"{k}: must be at least 1")
+    return k
+
+
 def cmd_train(args) -> int:
     from workers.training.loop import TrainParams
     from workers.training.sprites import SpriteParams
@@ -347,6 +347,8 @@ def cmd_train(args) -> int:
     params = TrainParams(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed, workers=args.loader_workers,
                          threads=args.threads)
     if args.what == "detector":
+        if args.rendered_multi_weight > 1 and not (args.rendered_scenes and args.rendered_multi):
+            raise SystemExit("--rendered-multi-weight weights the multi-object bank: it needs --rendered-scenes and --rendered-multi")
         from workers.nets.segnet import SegNetConfig, SegNetLossWeights
         from workers.training.train_detector import train_detector
 

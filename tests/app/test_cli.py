@@ -90,6 +90,8 @@ def test_train_detector_writes_weights_and_loss_curves(small_settings, tmp_path,
                      "--loader-workers", "0", "--threads", "1", "--width", "32", "--boundary", "--init", str(out),
                      "--distill", str(out), "--rendered-scenes", "2", "--rendered-multi", "2", "--rendered-multi-weight", "3",
                      "--out", str(more)]) == 0
+    with pytest.raises(SystemExit, match="needs --rendered-scenes and --rendered-multi"):
+        cli.main(["train", "detector", "--steps", "1", "--rendered-multi-weight", "3", "--out", str(tmp_path / "x.safetensors")])
     meta = load_checkpoint(more)[1]
     banks = [Path(d).name for d in meta["scene"]["rendered_dirs"]]
     assert banks == ["rendered-scenes"] + ["rendered-multi"] * 3  # drawn 3x as often
