@@ -74,9 +74,9 @@ class Renderer:
         if self._renderer is None:
             _import_torchvision_first()
             self._renderer = self._pyrender.OffscreenRenderer(width, height)
-            from app.settings import Settings
+            from app.settings import get_settings  # the process's settings, read once
 
-            if Settings().raw_depth:
+            if get_settings().raw_depth:
                 try:
                     from cad_store.depth_gl import DepthRenderer
 
