@@ -345,7 +345,7 @@ def cmd_train(args) -> int:
     s = _settings()
     sprites = SpriteParams(per_model=args.sprites_per_model)
     params = TrainParams(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed, workers=args.loader_workers,
-                         threads=args.threads)
+                         threads=args.threads, device=args.device)
     if args.what == "detector":
         if args.rendered_multi_weight > 1 and not (args.rendered_scenes and args.rendered_multi):
             raise SystemExit("--rendered-multi-weight weights the multi-object bank: it needs --rendered-scenes and --rendered-multi")
@@ -547,6 +547,7 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--sprites-per-model", type=int, default=96)
         sp.add_argument("--loader-workers", type=int, default=1, help="sample-generating processes (0: in-process)")
         sp.add_argument("--threads", type=int, default=2, help="torch threads of the training process")
+        sp.add_argument("--device", default="auto", help="cpu, cuda or auto (a GPU when torch sees one: bfloat16 autocast there)")
         sp.add_argument("--no-resume", action="store_true", help="start over even if a resume checkpoint exists")
     t.set_defaults(func=cmd_train)
 

@@ -80,6 +80,8 @@ def test_train_detector_writes_weights_and_loss_curves(small_settings, tmp_path,
     assert "loss curves to" in capsys.readouterr().out
     assert load_checkpoint(out)[1]["loss"] == {"semantic": 1.0, "dice": 1.0, "center": 1.0, "offset": 1.0,
                                                "center_loss": "focal", "boundary": 1.0, "distill": 0.0}
+    from workers.nets.weights import resolve_device
+    assert load_checkpoint(out)[1]["train"]["device"] == str(resolve_device("auto"))  # --device auto: what it ran on
     png = cv2.imread(str(out.with_suffix(".loss.png")))
     assert png is not None and png.shape[0] > 100 and png.std() > 5
     NetDetector(out).detect(np.zeros((96, 128, 3), np.uint8))

@@ -70,10 +70,20 @@ def load_state_dict(path: str | Path) -> dict:
 
 
 def resolve_device(device: str) -> torch.device:
-    """CADPOSE_DEVICE: "auto" = cuda when torch sees one, else cpu; or a torch device name."""
+    """CADPOSE_DEVICE (and a training run's TrainParams.device): "auto" = cuda when torch sees one,
+    else cpu; or "cpu" / "cuda" / "cuda:N". Asking for a GPU torch cannot see is a ValueError at
+    once (a GPU run should not fail at its first tensor, nor crawl on the CPU unnoticed)."""
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
+    try:
+        dev = torch.device(device)
+    except RuntimeError:
+        dev = None
+    if dev is None or dev.type not in ("cpu", "cuda"):
+        raise ValueError(f"device must be 'cpu', 'cuda' or 'auto', got {device!r}")
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {device!r}: torch {torch.__version__} sees no CUDA GPU here")
+    return dev
 
 
 def load_network(path: str | Path, kind: str, config_cls, model_cls, device: str = "auto"):

@@ -48,7 +48,7 @@ import torch
 import torchvision  # noqa: F401  (module top on purpose: see the docstring)
 from torchvision.models.detection import maskrcnn_resnet50_fpn_v2
 
-from workers.nets.weights import load_state_dict
+from workers.nets.weights import load_state_dict, resolve_device
 from workers.stages.detect import Instance, clip_hint, box_iou, check_rgb
 
 NUM_CLASSES = 91  # torchvision's COCO label space: 0 background, 1..90 (with "N/A" holes)
@@ -91,16 +91,6 @@ class MaskRCNNConfig:
     rpn_post_nms_top_n: int = 1000
     overlap_max: float = 0.7  # class-agnostic: drop a detection overlapping a better one by more box IoU
     version: str = "maskrcnn_resnet50_fpn_v2-coco-1"
-
-
-def _resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name not in ("cpu", "cuda"):
-        raise ValueError(f"MaskRCNNConfig.device must be 'cpu', 'cuda' or 'auto', got {name!r}")
-    if name == "cuda" and not torch.cuda.is_available():
-        raise ValueError("MaskRCNNConfig.device is 'cuda' but no CUDA device is available")
-    return torch.device(name)
 
 
 def _catalog_only(roi_heads, labels: list[int], limit: int) -> None:
@@ -187,7 +177,7 @@ class MaskRCNNDetector:
         self.config = config
         self.version = config.version
         self.categories = sorted(set(COCO_TO_CATALOG.values()))  # what it can name (the pipeline searches the rest)
-        self.device = _resolve_device(config.device)
+        self.device = resolve_device(config.device)
         if not Path(config.weights_path).is_file():  # before building the network
             raise FileNotFoundError(f"no Mask R-CNN weights file at {config.weights_path}")
         model = build_model(config)

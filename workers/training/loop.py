@@ -1,5 +1,6 @@
 """The training loop every network here shares: AdamW, warm-up + cosine, clipped gradients,
-progress bar, loss log, resumable checkpoints, safetensors at the end.
+progress bar, loss log, resumable checkpoints, safetensors at the end; on the CPU or a GPU
+(TrainParams.device), optionally under bfloat16 autocast (TrainParams.autocast, a GPU's default).
 
 Sample i of a run is drawn from SeedSequence([seed, i]) by the dataset alone, so a resumed run
 sees exactly the samples a straight run would. ``<out>.resume.pt`` (model + optimiser + step, our
@@ -17,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from workers.nets.weights import load_checkpoint, save_checkpoint
+from workers.nets.weights import load_checkpoint, resolve_device, save_checkpoint
 
 
 @dataclass(frozen=True)
@@ -31,6 +32,19 @@ class TrainParams:
     ckpt_every: int = 250
     workers: int = 1  # sample-generating processes
     threads: int = 2  # torch threads of the training process
+    device: str = "cpu"  # "cpu", "cuda" or "auto" (a GPU when torch sees one)
+    autocast: bool | None = None  # bfloat16 autocast of the forward pass and losses; None: on a GPU only
+
+
+def to_device(batch, dev: torch.device):
+    """A batch (tensors in tuples, lists and dicts, as the datasets return them) on dev."""
+    if isinstance(batch, torch.Tensor):
+        return batch.to(dev, non_blocking=True)
+    if isinstance(batch, dict):
+        return {k: to_device(v, dev) for k, v in batch.items()}
+    if isinstance(batch, (list, tuple)):
+        return type(batch)(to_device(v, dev) for v in batch)
+    return batch
 
 
 def warm_start(model: torch.nn.Module, init_weights: str | Path, kind: str, config, may_differ: tuple[str, ...] = (),
@@ -118,7 +132,12 @@ def train(model: torch.nn.Module, loss_fn, dataset, params: TrainParams, out: Pa
     """loss_fn(model, batch) -> dict of named scalar losses with 'total'. dataset[i] is sample i.
     init: warm_start's record of the checkpoint the model started from, kept in the meta.
     train_only: the top-level submodules trained (all when empty); the others keep their weights
-    and their batch-norm statistics (held in eval mode), so their outputs stay the start's."""
+    and their batch-norm statistics (held in eval mode), so their outputs stay the start's.
+    The model is moved to params.device (the caller's copy is that module); the weights are saved
+    from the CPU, so a checkpoint trained on a GPU loads anywhere."""
+    dev = resolve_device(params.device)
+    use_autocast = dev.type == "cuda" if params.autocast is None else bool(params.autocast)
+    model.to(dev)
     if init is not None:
         meta = {**meta, "init": init}
     frozen = frozen_modules(model, tuple(train_only))
@@ -137,11 +156,12 @@ def train(model: torch.nn.Module, loss_fn, dataset, params: TrainParams, out: Pa
     if resume and resume_path.is_file():
         ck = torch.load(str(resume_path), map_location="cpu", weights_only=True)
         model.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["opt"])
+        opt.load_state_dict(ck["opt"])  # its state follows the parameters onto dev
         step, wall = int(ck["step"]), float(ck["wall"])
     loader = torch.utils.data.DataLoader(dataset, batch_size=params.batch,
                                          sampler=range(step * params.batch, params.steps * params.batch),
-                                         num_workers=params.workers, prefetch_factor=4 if params.workers else None)
+                                         num_workers=params.workers, prefetch_factor=4 if params.workers else None,
+                                         pin_memory=dev.type == "cuda")
     model.train()
     for m in frozen:
         m.eval()
@@ -158,7 +178,8 @@ def train(model: torch.nn.Module, loss_fn, dataset, params: TrainParams, out: Pa
         for batch in loader:
             for g in opt.param_groups:
                 g["lr"] = lr_at(step, params)
-            losses = loss_fn(model, batch)
+            with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=use_autocast):
+                losses = loss_fn(model, to_device(batch, dev))
             opt.zero_grad(set_to_none=True)
             losses["total"].backward()
             torch.nn.utils.clip_grad_norm_(trainable, 5.0)
@@ -173,5 +194,6 @@ def train(model: torch.nn.Module, loss_fn, dataset, params: TrainParams, out: Pa
                 log.flush()
                 checkpoint()
     bar.close()
-    meta = {**meta, "train": asdict(params), "steps_done": step, "wall_s": round(time.perf_counter() - t0, 1)}
-    return save_checkpoint(out, model.state_dict(), meta)
+    ran = {**asdict(params), "device": str(dev), "autocast": use_autocast}  # what it ran on, not what was asked
+    meta = {**meta, "train": ran, "steps_done": step, "wall_s": round(time.perf_counter() - t0, 1)}
+    return save_checkpoint(out, {k: v.detach().cpu() for k, v in model.state_dict().items()}, meta)

@@ -74,7 +74,7 @@ def train_detector(catalog, out: Path, sprite_dir: Path, params: TrainParams = T
     if distill_weights and loss.distill > 0:
         from workers.nets.weights import load_network
 
-        teacher, tconf = load_network(distill_weights, "segnet", SegNetConfig, SegNet, "cpu")
+        teacher, tconf = load_network(distill_weights, "segnet", SegNetConfig, SegNet, params.device)
         if tuple(tconf.categories) != tuple(categories):
             raise ValueError(f"{distill_weights} names other categories than this catalog's: {tconf.categories}")
         teacher.eval().requires_grad_(False)
