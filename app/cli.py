@@ -373,8 +373,7 @@ def cmd_train(args) -> int:
                                                  boundary=args.boundary),
                               resume=not args.no_resume,
                               backbone_weights=args.backbone_weights, init_weights=args.init,
-                              loss=SegNetLossWeights(center_loss=args.center_loss, distill=args.distill_weight if args.distill else 0.0,
-                                                    contact_ce=args.contact_ce),
+                              loss=SegNetLossWeights(center_loss=args.center_loss, distill=args.distill_weight if args.distill else 0.0),
                               train_only=tuple(args.train_only), distill_weights=args.distill)
     elif args.what == "mask-refiner":
         from workers.nets.masknet import MaskNetConfig
@@ -509,8 +508,6 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a SegNet checkpoint whose semantic softmax the run is held to (KL, --distill-weight): "
                          "a fine-tune for the centres keeps its categories and masks")
     td.add_argument("--distill-weight", type=float, default=1.0)
-    td.add_argument("--contact-ce", type=float, default=0.0, metavar="K",
-                    help="the semantic loss of cells where two objects touch counts 1 + K times (SegNetLossWeights.contact_ce)")
     td.add_argument("--train-only", nargs="+", default=[], metavar="MODULE",
                     help="train only these SegNet submodules (backbone, lateral, smooth, sem_head, center_head, "
                          "offset_head, boundary_head), the rest frozen with their batch-norm statistics: e.g. center_head with --init "

@@ -79,8 +79,7 @@ def test_train_detector_writes_weights_and_loss_curves(small_settings, tmp_path,
                      "--out", str(out)]) == 0
     assert "loss curves to" in capsys.readouterr().out
     assert load_checkpoint(out)[1]["loss"] == {"semantic": 1.0, "dice": 1.0, "center": 1.0, "offset": 1.0,
-                                               "center_loss": "focal", "boundary": 1.0, "distill": 0.0,
-                                               "contact_ce": 0.0}
+                                               "center_loss": "focal", "boundary": 1.0, "distill": 0.0}
     from workers.nets.weights import resolve_device
     assert load_checkpoint(out)[1]["train"]["device"] == str(resolve_device("auto"))  # --device auto: what it ran on
     png = cv2.imread(str(out.with_suffix(".loss.png")))
@@ -92,14 +91,14 @@ def test_train_detector_writes_weights_and_loss_curves(small_settings, tmp_path,
     assert cli.main(["train", "detector", "--steps", "1", "--batch", "2", "--sprites-per-model", "2",
                      "--loader-workers", "0", "--threads", "1", "--width", "32", "--boundary", "--init", str(out),
                      "--distill", str(out), "--rendered-scenes", "2", "--rendered-multi", "2", "--rendered-multi-weight", "3",
-                     "--contact-ce", "4", "--out", str(more)]) == 0
+                     "--out", str(more)]) == 0
     with pytest.raises(SystemExit, match="needs --rendered-scenes and --rendered-multi"):
         cli.main(["train", "detector", "--steps", "1", "--rendered-multi-weight", "3", "--out", str(tmp_path / "x.safetensors")])
     meta = load_checkpoint(more)[1]
     banks = [Path(d).name for d in meta["scene"]["rendered_dirs"]]
     assert banks == ["rendered-scenes"] + ["rendered-multi"] * 3  # drawn 3x as often
     assert meta["config"]["boundary"] and meta["init"]["reinit"] == ["boundary_head."]
-    assert meta["distill"] == out.name and meta["loss"]["distill"] == 1.0 and meta["loss"]["contact_ce"] == 4.0
+    assert meta["distill"] == out.name and meta["loss"]["distill"] == 1.0
     from workers.nets.segnet_codec import DecodeParams
 
     cuts = NetDetector(more, params=DecodeParams(vote_radius=4.0, cut_threshold=0.5))

@@ -235,24 +235,6 @@ def test_training_only_the_centre_head_keeps_the_rest_of_the_network(tmp_path):
         train(net, loss, data, params, tmp_path / "t.safetensors", {}, progress=False, train_only=("centre_head",))
 
 
-def test_contact_weighted_semantic_loss_by_hand():
-    """SegNetLossWeights.contact_ce: the semantic CE is the mean over valid cells with each contact
-    cell counted 1 + contact_ce times. Three cells: a contact cell at logits (0, 0), CE ln 2; a
-    plain cell at (0, ln 3), CE ln(4/3); an ignored contact cell. With contact_ce 3:
-    (4 ln 2 + ln(4/3)) / 5; with 0, the plain mean (ln 2 + ln(4/3)) / 2."""
-    from workers.nets.segnet import segnet_loss
-
-    out = {"semantic": torch.tensor([[[[0.0, 0.0, 5.0]], [[0.0, np.log(3.0), 0.0]]]]),
-           "center": torch.zeros(1, 1, 1, 3), "offset": torch.zeros(1, 2, 1, 3)}
-    target = {"semantic": torch.tensor([[[1, 1, 255]]]), "center": torch.zeros(1, 1, 1, 3),
-              "offset": torch.zeros(1, 2, 1, 3), "offset_weight": torch.zeros(1, 1, 1, 3),
-              "boundary": torch.tensor([[[[1.0, 0.0, 1.0]]]])}
-    weighted = segnet_loss(out, target, SegNetLossWeights(contact_ce=3.0))["semantic"].item()
-    assert weighted == pytest.approx((4 * np.log(2) + np.log(4 / 3)) / 5, rel=1e-6)
-    plain = segnet_loss(out, target, SegNetLossWeights())["semantic"].item()
-    assert plain == pytest.approx((np.log(2) + np.log(4 / 3)) / 2, rel=1e-6)
-
-
 def test_contact_cells_mark_both_sides_of_where_two_objects_touch():
     """The contact head's target: an object's cells with another object's cell among their eight
     neighbours; the background's edge is none, nor are two objects a cell apart."""

@@ -134,8 +134,6 @@ class SegNetLossWeights:
     center_loss: str = "mse"  # or "focal": CenterNet's penalty-reduced focal loss, one peak a centre
     boundary: float = 1.0  # the contact head's class-balanced BCE (networks with config.boundary)
     distill: float = 0.0  # > 0: KL from a teacher's semantic softmax (target "teacher_semantic"), which holds its categories
-    contact_ce: float = 0.0  # > 0: the semantic CE of contact cells (target "boundary") weighs 1 + this: where two objects
-    # touch, one category over both is the merge the decoding cannot undo (docs/BENCHMARKS.md)
 
     def __post_init__(self):
         if self.center_loss not in _CENTER_WEIGHT:
@@ -173,12 +171,7 @@ def segnet_loss(out: dict, target: dict, w: SegNetLossWeights | None = None) -> 
     (B, 1, h, w) 0/1 (used when the network has the contact head)."""
     w = w or SegNetLossWeights()
     sem = target["semantic"]
-    if w.contact_ce > 0 and "boundary" in target:  # the mean over valid cells, contact cells counted 1 + contact_ce times
-        cell = F.cross_entropy(out["semantic"], sem, ignore_index=255, reduction="none")
-        weight = (1.0 + w.contact_ce * target["boundary"][:, 0].float()) * (sem != 255).float()
-        ce = (cell * weight).sum() / weight.sum().clamp(min=1.0)
-    else:
-        ce = F.cross_entropy(out["semantic"], sem, ignore_index=255)
+    ce = F.cross_entropy(out["semantic"], sem, ignore_index=255)
     valid = (sem != 255).float()
     p_fg = 1.0 - out["semantic"].softmax(1)[:, 0]
     g_fg = ((sem > 0) & (sem != 255)).float()
