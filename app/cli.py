@@ -588,7 +588,7 @@ def build_parser() -> argparse.ArgumentParser:
     bm.add_argument("--max-objects", type=int, default=3)
     bm.add_argument("--config", nargs="*", default=[], metavar="FIELD=JSON", help="PipelineConfig overrides (workers/config.py)")
     _pose_bench_args(bsub.add_parser("pose", help="rotation network alone (GT boxes): Acc30 / MedErr per category"))
-    bsub.add_parser("gpu", help="rotation network on CUDA: training img/s, latency at batch 1 and 64 (fp16)")
+    bsub.add_parser("gpu", help="rotation network on CUDA: training img/s, latency at batch 1 and 64 (bfloat16, as training on a GPU)")
     br = bsub.add_parser("run", help="run estimate on the test set and print the tables")
     br.add_argument("--set", default="out/bench/default")
     br.add_argument("--limit", type=int)

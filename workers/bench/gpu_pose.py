@@ -1,11 +1,12 @@
 """`cadpose bench gpu`: the rotation network's training throughput and inference latency on CUDA
-(batch 1 and 64, fp16 autocast), for the paper's ResNet50 at 224 px and the shipped MobileNetV3
+(batch 1 and 64, bfloat16 autocast), for the paper's ResNet50 at 224 px and the shipped MobileNetV3
 variant at its 192 px crop. Synthetic inputs: this measures the network, not the data pipeline.
 Prints one JSON line per configuration; on a machine without CUDA it says so and measures nothing.
 
 measure() takes any device, so the same steps (the proposed variant's losses, mixed precision,
-the optimiser step) are exercised on the CPU by the tests: autocast in bfloat16 there, fp16 with
-a gradient scaler on CUDA.
+the optimiser step) are exercised on the CPU by the tests. The precision is the training loop's
+on a GPU (workers/training/loop.py: bfloat16 autocast, no gradient scaler), so the img/s measured
+is what `cadpose train pose --device cuda` gets from the network.
 """
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ import torch
 
 from workers.nets.pose_losses import PoseLossWeights, pose_loss
 from workers.nets.posenet import PoseNet, PoseNetConfig
+from workers.nets.weights import resolve_device
 
 CONFIGS = (("resnet50", 224), ("mobilenet_v3_small", 192))
 
@@ -38,14 +40,12 @@ def _time(fn, iters: int, dev: torch.device) -> float:
 
 def measure(backbone: str, size: int, device: str = "cuda", iters: int = 20, batch: int = 64) -> dict:
     """Training img/s at `batch` and inference ms at batch 1 and `batch`, mixed precision."""
-    dev = torch.device(device)
+    dev = resolve_device(device)
     cuda = dev.type == "cuda"
-    half = torch.float16 if cuda else torch.bfloat16
     cfg = PoseNetConfig(backbone=backbone, variant="proposed", input_size=size, categories=tuple("abcdefghij"))
     model = PoseNet(cfg).to(dev)
     weights = PoseLossWeights.for_variant("proposed")
     opt = torch.optim.AdamW(model.parameters(), 1e-3)
-    scaler = torch.amp.GradScaler(dev.type, enabled=cuda)
     g = torch.Generator(device=dev).manual_seed(0)
     x = torch.rand(batch, 3, size, size, device=dev, generator=g) * 255
     target = {k: torch.rand(batch, device=dev, generator=g) * r - o for k, (r, o) in
@@ -54,12 +54,11 @@ def measure(backbone: str, size: int, device: str = "cuda", iters: int = 20, bat
     losses = []
 
     def step():
-        with torch.autocast(dev.type, dtype=half):
+        with torch.autocast(dev.type, dtype=torch.bfloat16):
             loss = pose_loss(model(x), target, weights)["total"]
         opt.zero_grad(set_to_none=True)
-        scaler.scale(loss).backward()
-        scaler.step(opt)
-        scaler.update()
+        loss.backward()
+        opt.step()
         losses.append(float(loss.detach()))
 
     if cuda:
@@ -75,7 +74,7 @@ def measure(backbone: str, size: int, device: str = "cuda", iters: int = 20, bat
         xb = x[:b]
 
         def infer():
-            with torch.inference_mode(), torch.autocast(dev.type, dtype=half):
+            with torch.inference_mode(), torch.autocast(dev.type, dtype=torch.bfloat16):
                 model(xb)
 
         res[f"infer_ms_b{b}"] = round(_time(infer, iters, dev) * 1000, 3)
