@@ -77,7 +77,9 @@ class PipelineConfig:
     # rotations each candidate is placed from (its feature view, its model's best silhouette view,
     # the rotation network's continuous angles); the start whose silhouette fits best is kept
     place_starts: tuple[str, ...] = ("feature", "silhouette", "network")
-    place_network_weight: float = 0.05  # ... scored by IoU minus this per 30 deg away from the network's rotation
+    # ... scored by IoU minus this per 30 deg away from the network's rotation (0.05 chosen with PoseNet v4; with v7,
+    # 0.2: rotation within 30 deg +1.7 points on the yardstick, +2.3 / +3.9 on the multi-object sets, docs/BENCHMARKS.md)
+    place_network_weight: float = 0.2
 
     def version(self) -> str:
         blob = json.dumps(asdict(self), sort_keys=True)
