@@ -80,6 +80,10 @@ class PipelineConfig:
     # ... scored by IoU minus this per 30 deg away from the network's rotation (0.05 chosen with PoseNet v4; with v7,
     # 0.2: rotation within 30 deg +1.7 points on the yardstick, +2.3 / +3.9 on the multi-object sets, docs/BENCHMARKS.md)
     place_network_weight: float = 0.2
+    # the answer's start chosen again by IoU and looks (Placer.restart) when one object is asked for: this many
+    # times the fused scorer's appearance weights (0 = off), less this per 30 deg from the network (docs/BENCHMARKS.md)
+    answer_start_appearance: float = 2.0
+    answer_start_network_weight: float = 0.1
 
     def version(self) -> str:
         blob = json.dumps(asdict(self), sort_keys=True)

@@ -403,6 +403,8 @@ class Pipeline:
         confidence = fused.get(best.cad_id, probability(chosen[0], w, cfg.confidence_calibration))
         stage(JobStage.fit)
         t0 = time.perf_counter()
+        if options.max_objects == 1:  # its looks choose the start again (on crowded photos they misled: measured)
+            chosen = placer.restart(chosen)
         placed, fit = placer.polish(chosen)
         timings["fit"] += _ms(t0)
         best = replace(best, view=placed.view, inplane=placed.inplane, refined_iou=placed.refined_iou,

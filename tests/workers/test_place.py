@@ -105,3 +105,29 @@ def test_tiled_silhouettes_place_and_polish_as_one_render_each(placed_scene):
     assert c1.start == c0.start == "network" and c1.refined_iou == pytest.approx(c0.refined_iou, abs=1e-9)
     assert pc1.refined_iou == pytest.approx(pc0.refined_iou, abs=0.01) and pc1.refined_iou > 0.85
     assert geodesic_deg(f1.T_cam_from_canon[:3, :3], f0.T_cam_from_canon[:3, :3]) < 1.0
+
+
+def test_the_answers_start_is_chosen_again_by_its_looks(placed_scene):
+    """Placer.restart on a real render: an answer placed from the car's back (its outline nearly
+    the front's) is moved to the true start, whose colour render looks more like the photo; the
+    appearance alone (no network weight) decides the same, and with the option off nothing moves."""
+    from workers.stages.rerank import APPEARANCE
+
+    scene, placer, back = placed_scene
+    network = {"network": view_rotation(131, 12, -5)}
+    cfg = replace(DEFAULT_CONFIG, answer_start_appearance=2.0, answer_start_network_weight=0.0)
+    p = placer(cfg)
+    c, _ = p.place(back, network)
+    assert c.start == "network"
+    tried, fits = p._starts[back.cad_id]
+    wrong = (replace(c, start="feature"), fits["feature"])  # as if the silhouette had chosen the back
+    scores = p.start_scores(back.cad_id)
+    w = np.asarray(cfg.fused_weights)[-len(APPEARANCE):]
+    assert w @ np.asarray(scores["network"][1]) > w @ np.asarray(scores["feature"][1]) + 1.0
+    moved, fit = p.restart(wrong)
+    assert moved.start == "network" and moved.lab == scores["network"][1].lab
+    R_true = virtual_rotation(scene.T_cam_from_canon)
+    assert geodesic_deg(virtual_rotation(fit.T_cam_from_canon), R_true) < 5.0
+    off = placer(replace(cfg, answer_start_appearance=0.0))
+    off.place(back, network)
+    assert off.restart(wrong)[0].start == "feature"

@@ -3,7 +3,8 @@
 For one detected object, `Placer` fits a candidate's translation and focal length from its view
 and the detected box (workers/stages/fit.py, Eq. 25), compares its colour render with the photo
 in the refine crop (the fused scorer's render features), and refines the chosen one by
-render-and-compare (workers/stages/refine.py). Poses of symmetric models are reported as the
+render-and-compare (workers/stages/refine.py), after choosing its start again by how its colour
+render looks (`restart`). Poses of symmetric models are reported as the
 equivalent that faces the camera most (cad_store/symmetry.py).
 """
 from __future__ import annotations
@@ -21,7 +22,8 @@ from workers.config import PipelineConfig
 from workers.stages.decode import DecodedImage
 from workers.stages.fit import FitResult, fit_pose
 from workers.stages.detect import Instance, mask_iou
-from workers.stages.refine import Appearance, CropView, appearance_scores, crop_intrinsics, refine_pose
+from workers.stages.refine import Appearance, AppearanceScores, CropView, appearance_scores, crop_intrinsics, refine_pose
+from workers.stages.rerank import APPEARANCE, FEATURES
 from workers.stages.retrieve import CandidateScore
 
 Placement = tuple[CandidateScore, FitResult]  # the candidate with its render features, and its pose
@@ -37,6 +39,7 @@ class Placer:
         self.img, self.K_known = img, K_known
         self.crop = CropView.of(img.rgb, inst.mask, inst.bbox, config.refine_size, config.refine_margin)
         self.bbox_orig = to_original(inst.bbox, img)
+        self._starts: dict[str, tuple[dict, dict]] = {}  # cad_id -> (start -> R_virtual, start -> fit) of its last place()
 
     def place(self, c: CandidateScore, starts: dict[str, np.ndarray] | None = None) -> Placement:
         """Fit candidate c to the box from its feature view and from each of `starts` (name ->
@@ -54,6 +57,7 @@ class Placer:
             del tried["feature"]
         fits = {k: fit_pose(model.hull, R, self.bbox_orig, (img.original_width, img.original_height), self.K_known, cfg)
                 for k, R in tried.items()}
+        self._starts[c.cad_id] = (tried, fits)
         name = next(iter(fits))
         if len(fits) > 1:  # a depth-only silhouette each decides the start
             render, _ = self._crop_renderer(c.cad_id, fits[name].K)
@@ -82,6 +86,51 @@ class Placer:
         looks = appearance_scores(self.crop.photo, Appearance.of(rgb), self.crop.target, sil)
         return (replace(c, start=name, refined_iou=iou, **looks._asdict()),
                 replace(fit, T_cam_from_canon=T))
+
+    def start_scores(self, cad_id: str) -> dict[str, tuple[float, AppearanceScores]]:
+        """Each start of cad_id's last place(): the silhouette IoU and appearance scores of its
+        flat colour render (unrefined, as placed), {} when it had one start only."""
+        tried, fits = self._starts.get(cad_id, ({}, {}))
+        if len(fits) < 2:
+            return {}
+        out = {}
+        for k, f in fits.items():
+            _, K_crop = self._crop_renderer(cad_id, f.K)
+            rgb, sil = self.renderer.render_flat(cad_id, f.T_cam_from_canon, K_crop, self.config.refine_size,
+                                                 self.config.refine_size)
+            out[k] = (mask_iou(sil, self.crop.target), appearance_scores(self.crop.photo, Appearance.of(rgb),
+                                                                         self.crop.target, sil))
+        return out
+
+    def restart(self, placement: Placement) -> Placement:
+        """The answer's start chosen again with its looks (config.answer_start_appearance > 0):
+        each start scores the fused scorer's logit of its IoU and of its appearance (that many
+        times the appearance weights), less config.answer_start_network_weight per 30 deg from
+        the network's rotation. place() chose by the silhouette (and that distance) alone, which
+        cannot tell an object's front from its back when their outlines agree; a colour render
+        can. A new start's fit comes unrefined: polish refines it."""
+        c, _ = placement
+        cfg = self.config
+        if cfg.answer_start_appearance <= 0:
+            return placement
+        scores = self.start_scores(c.cad_id)
+        if not scores:
+            return placement
+        tried, fits = self._starts[c.cad_id]
+        sym = self.cache.models[c.cad_id].symmetry
+        w = np.asarray(cfg.fused_weights, float)
+
+        def z(k: str) -> float:
+            iou, looks = scores[k]
+            d = symmetric_geodesic_deg(tried[k], tried["network"], sym) if "network" in tried else 0.0
+            return w[0] * (iou - cfg.answer_start_network_weight * d / 30.0) + cfg.answer_start_appearance * float(
+                w[len(FEATURES) - len(APPEARANCE):] @ np.asarray(looks, float))
+
+        name = max(scores, key=z)
+        if name == c.start:
+            return placement
+        iou, looks = scores[name]
+        return replace(c, start=name, refined_iou=iou, **looks._asdict()), fits[name]
 
     def polish(self, placement: Placement) -> Placement:
         """The chosen placement refined further (config.refine_renders, finer first steps)."""
