@@ -79,13 +79,17 @@ class Placer:
         if cfg.refine and cfg.rerank_renders > 1:
             T = refine_pose(render, T, K_crop, self.crop.target, max_renders=cfg.rerank_renders,
                             rot_step_deg=cfg.refine_rot_step_deg, render_many=self._many(c.cad_id)).T_cam_from_canon
-        # raw-GL colour with pyrender's shading (about 1/4 of pyrender's time), its silhouette from the same
-        # draw; the fused weights are fitted on exactly these renders
-        rgb, sil = self.renderer.render_flat(c.cad_id, T, K_crop, cfg.refine_size, cfg.refine_size)
-        iou = mask_iou(sil, self.crop.target)
-        looks = appearance_scores(self.crop.photo, Appearance.of(rgb), self.crop.target, sil)
+        iou, looks = self._looks(c.cad_id, T, K_crop)
         return (replace(c, start=name, refined_iou=iou, **looks._asdict()),
                 replace(fit, T_cam_from_canon=T))
+
+    def _looks(self, cad_id: str, T: np.ndarray, K_crop: np.ndarray) -> tuple[float, AppearanceScores]:
+        """The silhouette IoU and the appearance scores of cad_id's flat colour render at T: raw-GL
+        colour with pyrender's shading (about 1/4 of pyrender's time), its silhouette from the same
+        draw; the fused weights are fitted on exactly these renders."""
+        S = self.config.refine_size
+        rgb, sil = self.renderer.render_flat(cad_id, T, K_crop, S, S)
+        return mask_iou(sil, self.crop.target), appearance_scores(self.crop.photo, Appearance.of(rgb), self.crop.target, sil)
 
     def start_scores(self, cad_id: str) -> dict[str, tuple[float, AppearanceScores]]:
         """Each start of cad_id's last place(): the silhouette IoU and appearance scores of its
@@ -93,14 +97,7 @@ class Placer:
         tried, fits = self._starts.get(cad_id, ({}, {}))
         if len(fits) < 2:
             return {}
-        out = {}
-        for k, f in fits.items():
-            _, K_crop = self._crop_renderer(cad_id, f.K)
-            rgb, sil = self.renderer.render_flat(cad_id, f.T_cam_from_canon, K_crop, self.config.refine_size,
-                                                 self.config.refine_size)
-            out[k] = (mask_iou(sil, self.crop.target), appearance_scores(self.crop.photo, Appearance.of(rgb),
-                                                                         self.crop.target, sil))
-        return out
+        return {k: self._looks(cad_id, f.T_cam_from_canon, self._crop_renderer(cad_id, f.K)[1]) for k, f in fits.items()}
 
     def restart(self, placement: Placement) -> Placement:
         """The answer's start chosen again with its looks (config.answer_start_appearance > 0):
