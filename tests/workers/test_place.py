@@ -119,7 +119,8 @@ def test_the_answers_start_is_chosen_again_by_its_looks(placed_scene):
     p = placer(cfg)
     c, _ = p.place(back, network)
     assert c.start == "network"
-    tried, fits = p._starts[back.cad_id]
+    tried, fits, known = p._starts[back.cad_id]
+    assert list(known) == ["network"] and known["network"][0] == c.refined_iou  # place()'s own render, reused
     wrong = (replace(c, start="feature"), fits["feature"])  # as if the silhouette had chosen the back
     scores = p.start_scores(back.cad_id)
     w = np.asarray(cfg.fused_weights)[-len(APPEARANCE):]

@@ -39,7 +39,9 @@ class Placer:
         self.img, self.K_known = img, K_known
         self.crop = CropView.of(img.rgb, inst.mask, inst.bbox, config.refine_size, config.refine_margin)
         self.bbox_orig = to_original(inst.bbox, img)
-        self._starts: dict[str, tuple[dict, dict]] = {}  # cad_id -> (start -> R_virtual, start -> fit) of its last place()
+        # cad_id -> its last place()'s (start -> R_virtual, start -> fit, start -> (IoU, looks) of the flat render
+        # place() already made, so restart() does not draw the placed start again)
+        self._starts: dict[str, tuple[dict, dict, dict]] = {}
 
     def place(self, c: CandidateScore, starts: dict[str, np.ndarray] | None = None) -> Placement:
         """Fit candidate c to the box from its feature view and from each of `starts` (name ->
@@ -57,7 +59,6 @@ class Placer:
             del tried["feature"]
         fits = {k: fit_pose(model.hull, R, self.bbox_orig, (img.original_width, img.original_height), self.K_known, cfg)
                 for k, R in tried.items()}
-        self._starts[c.cad_id] = (tried, fits)
         name = next(iter(fits))
         if len(fits) > 1:  # a depth-only silhouette each decides the start
             render, _ = self._crop_renderer(c.cad_id, fits[name].K)
@@ -67,11 +68,8 @@ class Placer:
                 sils = many([f.T_cam_from_canon for f in fits.values()], Ks[0])
             else:  # each start's estimated focal length differs
                 sils = [render(f.T_cam_from_canon, K) for f, K in zip(fits.values(), Ks)]
-            score = {k: mask_iou(sil, self.crop.target) for k, sil in zip(fits, sils)}
-            if "network" in tried and cfg.place_network_weight:  # IoU less a cost per 30 deg away from the network
-                for k in score:
-                    d = symmetric_geodesic_deg(tried[k], tried["network"], model.symmetry)
-                    score[k] -= cfg.place_network_weight * d / 30.0
+            score = {k: mask_iou(sil, self.crop.target) - network_cost(tried, k, model.symmetry, cfg.place_network_weight)
+                     for k, sil in zip(fits, sils)}
             name = max(score, key=score.get)
         fit = fits[name]
         render, K_crop = self._crop_renderer(c.cad_id, fit.K)
@@ -80,6 +78,7 @@ class Placer:
             T = refine_pose(render, T, K_crop, self.crop.target, max_renders=cfg.rerank_renders,
                             rot_step_deg=cfg.refine_rot_step_deg, render_many=self._many(c.cad_id)).T_cam_from_canon
         iou, looks = self._looks(c.cad_id, T, K_crop)
+        self._starts[c.cad_id] = (tried, fits, {name: (iou, looks)} if T is fit.T_cam_from_canon else {})
         return (replace(c, start=name, refined_iou=iou, **looks._asdict()),
                 replace(fit, T_cam_from_canon=T))
 
@@ -94,10 +93,11 @@ class Placer:
     def start_scores(self, cad_id: str) -> dict[str, tuple[float, AppearanceScores]]:
         """Each start of cad_id's last place(): the silhouette IoU and appearance scores of its
         flat colour render (unrefined, as placed), {} when it had one start only."""
-        tried, fits = self._starts.get(cad_id, ({}, {}))
+        tried, fits, known = self._starts.get(cad_id, ({}, {}, {}))
         if len(fits) < 2:
             return {}
-        return {k: self._looks(cad_id, f.T_cam_from_canon, self._crop_renderer(cad_id, f.K)[1]) for k, f in fits.items()}
+        return {k: known[k] if k in known else self._looks(cad_id, f.T_cam_from_canon, self._crop_renderer(cad_id, f.K)[1])
+                for k, f in fits.items()}
 
     def restart(self, placement: Placement) -> Placement:
         """The answer's start chosen again with its looks (config.answer_start_appearance > 0):
@@ -113,15 +113,14 @@ class Placer:
         scores = self.start_scores(c.cad_id)
         if not scores:
             return placement
-        tried, fits = self._starts[c.cad_id]
+        tried, fits, _ = self._starts[c.cad_id]
         sym = self.cache.models[c.cad_id].symmetry
         w = np.asarray(cfg.fused_weights, float)
 
         def z(k: str) -> float:
             iou, looks = scores[k]
-            d = symmetric_geodesic_deg(tried[k], tried["network"], sym) if "network" in tried else 0.0
-            return w[0] * (iou - cfg.answer_start_network_weight * d / 30.0) + cfg.answer_start_appearance * float(
-                w[len(FEATURES) - len(APPEARANCE):] @ np.asarray(looks, float))
+            return w[0] * (iou - network_cost(tried, k, sym, cfg.answer_start_network_weight)) + \
+                cfg.answer_start_appearance * float(w[len(FEATURES) - len(APPEARANCE):] @ np.asarray(looks, float))
 
         name = max(scores, key=z)
         if name == c.start:
@@ -161,6 +160,14 @@ class Placer:
     def _crop_K(self, K: np.ndarray) -> np.ndarray:
         """The refine crop's intrinsics for original-image intrinsics K."""
         return crop_intrinsics(K, self.crop.C @ work_from_original(self.img))
+
+
+def network_cost(tried: dict[str, np.ndarray], start: str, sym: Symmetry, weight: float) -> float:
+    """A start's cost in IoU for disagreeing with the rotation network: weight per 30 deg between
+    its rotation and the "network" start's, up to the model's symmetry (0 without that start)."""
+    if not weight or "network" not in tried:
+        return 0.0
+    return weight * symmetric_geodesic_deg(tried[start], tried["network"], sym) / 30.0
 
 
 def facing(T: np.ndarray, sym: Symmetry) -> np.ndarray:
