@@ -373,8 +373,10 @@ def cmd_train(args) -> int:
                                                  boundary=args.boundary),
                               resume=not args.no_resume,
                               backbone_weights=args.backbone_weights, init_weights=args.init,
-                              loss=SegNetLossWeights(center_loss=args.center_loss, distill=args.distill_weight if args.distill else 0.0),
-                              train_only=tuple(args.train_only), distill_weights=args.distill)
+                              loss=SegNetLossWeights(center_loss=args.center_loss, distill=args.distill_weight if args.distill else 0.0,
+                                                     mimic=args.mimic_weight if args.grow_from else 0.0,
+                                                     task=not args.mimic_only),
+                              train_only=tuple(args.train_only), distill_weights=args.distill, grow_from=args.grow_from)
     elif args.what == "mask-refiner":
         from workers.nets.masknet import MaskNetConfig
         from workers.training.train_mask_refiner import train_mask_refiner
@@ -508,6 +510,14 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a SegNet checkpoint whose semantic softmax the run is held to (KL, --distill-weight): "
                          "a fine-tune for the centres keeps its categories and masks")
     td.add_argument("--distill-weight", type=float, default=1.0)
+    td.add_argument("--grow-from", metavar="WEIGHTS",
+                    help="a SegNet checkpoint of another backbone (--backbone): the new network starts with its "
+                         "decoder and heads, and its laterals are regressed on the checkpoint's (--mimic-weight), "
+                         "so a larger backbone need not start from scratch")
+    td.add_argument("--mimic-weight", type=float, default=1.0)
+    td.add_argument("--mimic-only", action="store_true",
+                    help="with --grow-from: train on the laterals' regression alone (no decoder pass, about a third "
+                         "faster a step): the grown backbone's first stage, before a fine-tune on the task's losses")
     td.add_argument("--train-only", nargs="+", default=[], metavar="MODULE",
                     help="train only these SegNet submodules (backbone, lateral, smooth, sem_head, center_head, "
                          "offset_head, boundary_head), the rest frozen with their batch-norm statistics: e.g. center_head with --init "

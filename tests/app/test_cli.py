@@ -79,7 +79,8 @@ def test_train_detector_writes_weights_and_loss_curves(small_settings, tmp_path,
                      "--out", str(out)]) == 0
     assert "loss curves to" in capsys.readouterr().out
     assert load_checkpoint(out)[1]["loss"] == {"semantic": 1.0, "dice": 1.0, "center": 1.0, "offset": 1.0,
-                                               "center_loss": "focal", "boundary": 1.0, "distill": 0.0}
+                                               "center_loss": "focal", "boundary": 1.0, "distill": 0.0,
+                                               "mimic": 0.0, "task": True}
     from workers.nets.weights import resolve_device
     assert load_checkpoint(out)[1]["train"]["device"] == str(resolve_device("auto"))  # --device auto: what it ran on
     png = cv2.imread(str(out.with_suffix(".loss.png")))
@@ -104,6 +105,17 @@ def test_train_detector_writes_weights_and_loss_curves(small_settings, tmp_path,
     cuts = NetDetector(more, params=DecodeParams(vote_radius=4.0, cut_threshold=0.5))
     assert "+cuts(t0.5" in cuts.version
     cuts.detect(np.zeros((96, 128, 3), np.uint8), max_objects=3)
+
+    # a larger backbone grown from it: its decoder and heads, the laterals regressed on its own
+    grown = tmp_path / "segnet-large.safetensors"
+    assert cli.main(["train", "detector", "--steps", "1", "--batch", "2", "--sprites-per-model", "2",
+                     "--loader-workers", "0", "--threads", "1", "--width", "32", "--boundary",
+                     "--backbone", "mobilenet_v3_large", "--grow-from", str(more), "--mimic-only",
+                     "--train-only", "backbone", "lateral", "--out", str(grown)]) == 0
+    meta = load_checkpoint(grown)[1]
+    assert meta["config"]["backbone"] == "mobilenet_v3_large" and meta["init"]["grown_from"] == "mobilenet_v3_small"
+    assert meta["loss"]["mimic"] == 1.0 and not meta["loss"]["task"] and meta["train_only"] == ["backbone", "lateral"]
+    NetDetector(grown).detect(np.zeros((96, 128, 3), np.uint8), max_objects=3)
 
 
 def test_eval_pose_and_bench_pose_take_the_same_options():

@@ -358,3 +358,50 @@ def test_training_loss_holds_the_student_to_its_teachers_semantic_map():
     plain = _loss(net, batch, SegNetLossWeights())
     assert "distill" not in plain
     assert got["total"].item() == pytest.approx(plain["total"].item() + 2.0 * got["distill"].item(), rel=1e-5)
+
+
+def test_lateral_mimic_loss_by_hand():
+    """Each stride's MSE over the teacher's variance there, then their mean. Stride one: teacher
+    (1, 3), student (2, 2): MSE 1, variance 1 -> 1.0 (a student that outputs the teacher's mean
+    scores 1). Stride two: teacher (0, 0, 0, 4), student zeros: MSE 16 / 4 = 4, variance
+    (1 + 1 + 1 + 9) / 4 = 3 -> 4 / 3. Mean 7 / 6; a student equal to its teacher scores 0."""
+    from workers.nets.segnet import lateral_mimic_loss
+
+    teacher = [torch.tensor([[1.0, 3.0]]), torch.tensor([[0.0, 0.0, 0.0, 4.0]])]
+    student = [torch.tensor([[2.0, 2.0]]), torch.zeros(1, 4)]
+    assert lateral_mimic_loss(student, teacher).item() == pytest.approx(7 / 6, rel=1e-6)
+    assert lateral_mimic_loss([t.clone() for t in teacher], teacher).item() == pytest.approx(0.0, abs=1e-7)
+
+
+def test_a_larger_backbone_grows_from_a_checkpoints_decoder_and_mimics_its_laterals(tmp_path):
+    """grow: a MobileNetV3-large SegNet takes a small one's decoder and heads (not its backbone or
+    laterals, which take other channels); with laterals equal to the teacher's it gives the
+    teacher's maps; the mimic-only loss is the laterals' regression alone, and a checkpoint of
+    another width is refused."""
+    from workers.training.train_detector import _loss, grow
+
+    torch.manual_seed(0)
+    small = SegNet(SegNetConfig(categories=("a", "b"), width=16, boundary=True, backbone="mobilenet_v3_small")).eval()
+    path = save_checkpoint(tmp_path / "small.safetensors", small.state_dict(), {"kind": "segnet", "config": small.config.to_dict()})
+    large = SegNet(SegNetConfig(categories=("a", "b"), width=16, boundary=True, backbone="mobilenet_v3_large")).eval()
+    record = grow(large, str(path))
+    assert record["grown_from"] == "mobilenet_v3_small"
+    mine, theirs = large.state_dict(), small.state_dict()
+    assert all(torch.equal(mine[k], v) for k, v in theirs.items() if not k.startswith(("backbone.", "lateral.")))
+    assert mine["lateral.0.weight"].shape[1] != theirs["lateral.0.weight"].shape[1]
+
+    image = torch.rand(1, 3, 64, 96) * 255
+    with torch.no_grad():
+        lats = small.laterals(image)
+        assert torch.allclose(large.decode(lats)["center"], small(image)["center"])
+    inst, sem = _two_boxes(64, 96)
+    batch = (image, {k: torch.from_numpy(v)[None] for k, v in encode(inst, sem).items()})
+    only = _loss(large, batch, SegNetLossWeights(mimic=1.0, task=False), teacher=small)
+    assert set(only) == {"total", "mimic"} and only["mimic"].item() > 0.1
+    both = _loss(large, batch, SegNetLossWeights(mimic=0.5), teacher=small)
+    plain = _loss(large, batch, SegNetLossWeights())
+    assert both["total"].item() == pytest.approx(plain["total"].item() + 0.5 * both["mimic"].item(), rel=1e-5)
+
+    wide = SegNet(SegNetConfig(categories=("a", "b"), width=24, boundary=True, backbone="mobilenet_v3_large"))
+    with pytest.raises(ValueError, match="width"):
+        grow(wide, str(path))

@@ -93,13 +93,21 @@ class SegNet(nn.Module):
                 break
         return out
 
+    def laterals(self, image: torch.Tensor) -> list[torch.Tensor]:
+        """The backbone's taps projected to the decoder's width, at strides 4, 8, 16, 32: all the
+        decoder sees, so two backbones whose laterals agree give the same maps (train_detector's
+        grow_from)."""
+        feats = self._features((image - self.mean) / self.std)
+        return [lat(f) for lat, f in zip(self.lateral, feats)]
+
     def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
         """image: (B, 3, H, W) float RGB in 0..255, H and W multiples of 32."""
-        x = (image - self.mean) / self.std
-        feats = self._features(x)
-        y = self.lateral[-1](feats[-1])
-        for k in range(len(feats) - 2, -1, -1):  # top-down: 1/32 -> 1/4
-            lat = self.lateral[k](feats[k])
+        return self.decode(self.laterals(image))
+
+    def decode(self, lats: list[torch.Tensor]) -> dict[str, torch.Tensor]:
+        y = lats[-1]
+        for k in range(len(lats) - 2, -1, -1):  # top-down: 1/32 -> 1/4
+            lat = lats[k]
             y = F.interpolate(y, size=lat.shape[-2:], mode="bilinear", align_corners=False) + lat
             y = self.smooth[k](y)
         out = {"semantic": self.sem_head(y), "center": self.center_head(y), "offset": self.offset_head(y)}
@@ -134,6 +142,8 @@ class SegNetLossWeights:
     center_loss: str = "mse"  # or "focal": CenterNet's penalty-reduced focal loss, one peak a centre
     boundary: float = 1.0  # the contact head's class-balanced BCE (networks with config.boundary)
     distill: float = 0.0  # > 0: KL from a teacher's semantic softmax (target "teacher_semantic"), which holds its categories
+    mimic: float = 0.0  # > 0: the student's laterals regressed on a teacher's (lateral_mimic_loss; train_detector's grow_from)
+    task: bool = True  # False, with mimic: the laterals' regression alone (no decoder pass: a grown backbone's first stage)
 
     def __post_init__(self):
         if self.center_loss not in _CENTER_WEIGHT:
@@ -201,3 +211,11 @@ def semantic_distill_loss(student: torch.Tensor, teacher: torch.Tensor, valid: t
     log_t = F.log_softmax(teacher, 1)
     kl = (log_t.exp() * (log_t - F.log_softmax(student, 1))).sum(1)
     return kl[valid].mean() if valid.any() else kl.new_zeros(())
+
+
+def lateral_mimic_loss(student: list[torch.Tensor], teacher: list[torch.Tensor]) -> torch.Tensor:
+    """Mean over the decoder's four inputs of the MSE between the student's and the teacher's
+    laterals, each divided by the teacher's variance there: every stride counts the same, and 1.0
+    is what a student that outputs the teacher's mean would score (FitNets, Romero et al., 2015)."""
+    terms = [F.mse_loss(s, t) / t.var(correction=0).clamp(min=1e-6) for s, t in zip(student, teacher)]
+    return torch.stack(terms).mean()

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import torch
 
-from workers.nets.segnet import SegNet, SegNetConfig, SegNetLossWeights, load_backbone, segnet_loss
+from workers.nets.segnet import SegNet, SegNetConfig, SegNetLossWeights, lateral_mimic_loss, load_backbone, segnet_loss
 from workers.nets.segnet_codec import encode
 from workers.nets.weights import load_checkpoint
 from workers.training.rendered_scenes import RenderedScenes
@@ -37,10 +37,40 @@ class SceneDataset(SeededSpriteDataset):
 
 def _loss(model, batch, weights: SegNetLossWeights, teacher=None):
     images, targets = batch
-    if teacher is not None:  # its semantic map is a target (SegNetLossWeights.distill)
-        with torch.no_grad():
-            targets = {**targets, "teacher_semantic": teacher(images)["semantic"]}
-    return segnet_loss(model(images), targets, weights)
+    if teacher is None:
+        return segnet_loss(model(images), targets, weights)
+    with torch.no_grad():
+        t_lats = teacher.laterals(images)
+        if weights.distill > 0:  # its semantic map is a target
+            targets = {**targets, "teacher_semantic": teacher.decode(t_lats)["semantic"]}
+    lats = model.laterals(images)
+    if not weights.task:
+        mimic = lateral_mimic_loss(lats, t_lats)
+        return {"total": weights.mimic * mimic, "mimic": mimic}
+    losses = segnet_loss(model.decode(lats), targets, weights)
+    if weights.mimic > 0:
+        mimic = lateral_mimic_loss(lats, t_lats)
+        losses = {**losses, "total": losses["total"] + weights.mimic * mimic, "mimic": mimic}
+    return losses
+
+
+def grow(model: SegNet, source: str) -> dict:
+    """Give model (another backbone) the decoder and heads of the SegNet checkpoint source: every
+    weight but the backbone's and the laterals' (which take the backbone's channels). Trained with
+    the source as the teacher of its laterals (SegNetLossWeights.mimic), the larger backbone starts
+    where the source's training ended instead of from scratch. Returns the meta's "init" record."""
+    sd, meta = load_checkpoint(source)
+    theirs = SegNetConfig.from_dict(meta.get("config", {}))
+    mine = model.config
+    same = ("categories", "width", "center_depth", "boundary")
+    if meta.get("kind") != "segnet" or any(getattr(theirs, f) != getattr(mine, f) for f in same):
+        raise ValueError(f"{source} is not a SegNet of this network's {', '.join(same)}")
+    kept = {k: v for k, v in sd.items() if not k.startswith(("backbone.", "lateral."))}
+    missing, unexpected = model.load_state_dict(kept, strict=False)
+    if unexpected or [k for k in missing if not k.startswith(("backbone.", "lateral."))]:
+        raise ValueError(f"{source} does not fit this network's decoder: {missing + unexpected}")
+    return {"file": Path(source).name, "steps_done": meta.get("steps_done"), "init": meta.get("init"),
+            "grown_from": theirs.backbone}
 
 
 def train_detector(catalog, out: Path, sprite_dir: Path, params: TrainParams = TrainParams(),
@@ -48,20 +78,26 @@ def train_detector(catalog, out: Path, sprite_dir: Path, params: TrainParams = T
                    net: SegNetConfig | None = None, resume: bool = True, backbone_weights: str | None = None,
                    init_weights: str | None = None, progress: bool = True,
                    loss: SegNetLossWeights = SegNetLossWeights(), train_only: tuple[str, ...] = (),
-                   distill_weights: str | None = None) -> Path:
+                   distill_weights: str | None = None, grow_from: str | None = None) -> Path:
     """init_weights: a SegNet checkpoint of the same config to continue from (loop.warm_start);
     train_only: the SegNet submodules trained (e.g. ("center_head",): a new centre loss on the
     start's features, its masks and categories unchanged); all when empty. A net whose
     center_depth differs from the checkpoint's gets every other weight from it and a fresh centre
     head; one with a contact head (boundary) where the checkpoint has none, a fresh one.
     distill_weights: a SegNet checkpoint (frozen) whose semantic softmax the run is held to
-    (loss.distill its weight; ~40 % more time a step for the teacher's forward pass)."""
+    (loss.distill its weight; ~40 % more time a step for the teacher's forward pass).
+    grow_from: a SegNet checkpoint of another backbone whose decoder and heads this net starts
+    with (grow); it is also the teacher (distill_weights), of the laterals too where loss.mimic > 0."""
     sprites, categories = sprite_run(catalog, sprite_dir, sprite_params, params, progress)
     net = SegNetConfig.from_dict({**(net or SegNetConfig()).to_dict(), "categories": tuple(categories)})
     model = SegNet(net)
     if backbone_weights:
         load_backbone(model, backbone_weights)
     init = None
+    if grow_from:
+        if init_weights:
+            raise ValueError("grow_from and init_weights both say where the network starts: give one")
+        init, distill_weights = grow(model, grow_from), grow_from
     if init_weights:  # a head of another shape, or a new one, starts afresh on the checkpoint's features
         start = SegNetConfig.from_dict(load_checkpoint(init_weights, tensors=False)[1].get("config", {}))
         heads = {"center_depth": "center_head.", "boundary": "boundary_head."}
@@ -71,7 +107,9 @@ def train_detector(catalog, out: Path, sprite_dir: Path, params: TrainParams = T
     meta = {"kind": "segnet", "config": net.to_dict(), "scene": asdict(scene), "sprites": asdict(sprite_params),
             "catalog_models": len(sprites), "loss": asdict(loss)}
     teacher = None
-    if distill_weights and loss.distill > 0:
+    if not loss.task and not (grow_from and loss.mimic > 0):
+        raise ValueError("without the task's losses only a grown network's mimic loss is left: give grow_from and loss.mimic")
+    if distill_weights and (loss.distill > 0 or loss.mimic > 0):
         from workers.nets.weights import load_network
 
         teacher, tconf = load_network(distill_weights, "segnet", SegNetConfig, SegNet, params.device)
@@ -79,7 +117,8 @@ def train_detector(catalog, out: Path, sprite_dir: Path, params: TrainParams = T
             raise ValueError(f"{distill_weights} names other categories than this catalog's: {tconf.categories}")
         teacher.eval().requires_grad_(False)
         meta["distill"] = Path(distill_weights).name
-    show = ("total", "semantic", "center") + (("boundary",) if net.boundary else ()) + (("distill",) if teacher else ())
+    show = ("total", "semantic", "center") + (("boundary",) if net.boundary else ()) \
+        + (("distill",) if teacher and loss.distill > 0 else ()) + (("mimic",) if teacher and loss.mimic > 0 else ())
     return train(model, partial(_loss, weights=loss, teacher=teacher), ds, params, out, meta, resume=resume, progress=progress, desc="train detector",
                  show=show, init=init, train_only=train_only)
 
