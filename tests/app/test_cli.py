@@ -116,6 +116,9 @@ def test_train_detector_writes_weights_and_loss_curves(small_settings, tmp_path,
     assert meta["config"]["backbone"] == "mobilenet_v3_large" and meta["init"]["grown_from"] == "mobilenet_v3_small"
     assert meta["loss"]["mimic"] == 1.0 and not meta["loss"]["task"] and meta["train_only"] == ["backbone", "lateral"]
     NetDetector(grown).detect(np.zeros((96, 128, 3), np.uint8), max_objects=3)
+    with pytest.raises(SystemExit, match="without --init or --distill"):
+        cli.main(["train", "detector", "--steps", "1", "--backbone", "mobilenet_v3_large", "--grow-from", str(more),
+                  "--distill", str(out), "--out", str(tmp_path / "y.safetensors")])
 
 
 def test_eval_pose_and_bench_pose_take_the_same_options():
