@@ -347,7 +347,7 @@ def cmd_train(args) -> int:
     params = TrainParams(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed, workers=args.loader_workers,
                          threads=args.threads, device=args.device)
     if args.what == "detector":
-        if args.grow_from and (args.distill or args.init):
+        if args.grow_from and (args.distill or args.init):  # train_detector refuses it too, but only after the banks render
             raise SystemExit("--grow-from is the grown network's start and its teacher: give it without --init or --distill")
         if args.rendered_multi_weight > 1 and not (args.rendered_scenes and args.rendered_multi):
             raise SystemExit("--rendered-multi-weight weights the multi-object bank: it needs --rendered-scenes and --rendered-multi")

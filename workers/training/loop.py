@@ -56,9 +56,12 @@ def warm_start(model: torch.nn.Module, init_weights: str | Path, kind: str, conf
     (a head of another shape: every other weight must load). Returns what the new checkpoint's
     meta records of it ("init"): the model card's step count is the sum of the chain."""
     sd, meta = load_checkpoint(init_weights)
-    theirs = {**meta.get("config", {}), **{k: getattr(config, k) for k in may_differ}}
-    if meta.get("kind") != kind or type(config).from_dict(theirs) != config:
-        raise ValueError(f"{init_weights} is not a {kind} checkpoint of this config")
+    if meta.get("kind") != kind:
+        raise ValueError(f"{init_weights} is not a {kind} checkpoint")
+    theirs = type(config).from_dict({**meta.get("config", {}), **{k: getattr(config, k) for k in may_differ}})
+    if theirs != config:
+        differ = [k for k in asdict(config) if getattr(theirs, k) != getattr(config, k)]
+        raise ValueError(f"{init_weights} is not a {kind} checkpoint of this config (it differs in {', '.join(differ)})")
 
     def fresh(key: str) -> bool:
         return any(key.startswith(p) for p in reinit)

@@ -44,10 +44,7 @@ def _loss(model, batch, weights: SegNetLossWeights, teacher=None):
         if weights.distill > 0:  # its semantic map is a target
             targets = {**targets, "teacher_semantic": teacher.decode(t_lats)["semantic"]}
     lats = model.laterals(images)
-    if not weights.task:
-        mimic = lateral_mimic_loss(lats, t_lats)
-        return {"total": weights.mimic * mimic, "mimic": mimic}
-    losses = segnet_loss(model.decode(lats), targets, weights)
+    losses = segnet_loss(model.decode(lats), targets, weights) if weights.task else {"total": 0.0}
     if weights.mimic > 0:
         mimic = lateral_mimic_loss(lats, t_lats)
         losses = {**losses, "total": losses["total"] + weights.mimic * mimic, "mimic": mimic}
@@ -59,17 +56,9 @@ def grow(model: SegNet, source: str) -> dict:
     weight but the backbone's and the laterals' (which take the backbone's channels). Trained with
     the source as the teacher of its laterals (SegNetLossWeights.mimic), the larger backbone starts
     where the source's training ended instead of from scratch. Returns the meta's "init" record."""
-    sd, meta = load_checkpoint(source)
-    theirs = SegNetConfig.from_dict(meta.get("config", {}))
-    mine = model.config
-    same = ("categories", "width", "center_depth", "boundary")
-    if meta.get("kind") != "segnet" or any(getattr(theirs, f) != getattr(mine, f) for f in same):
-        raise ValueError(f"{source} is not a SegNet of this network's {', '.join(same)}")
-    kept = {k: v for k, v in sd.items() if not k.startswith(("backbone.", "lateral."))}
-    missing, unexpected = model.load_state_dict(kept, strict=False)
-    if unexpected or [k for k in missing if not k.startswith(("backbone.", "lateral."))]:
-        raise ValueError(f"{source} does not fit this network's decoder: {missing + unexpected}")
-    return {"file": Path(source).name, "steps_done": meta.get("steps_done"), "init": meta.get("init"),
+    theirs = SegNetConfig.from_dict(load_checkpoint(source, tensors=False)[1].get("config", {}))
+    fresh = ("backbone.", "lateral.")
+    return {**warm_start(model, source, "segnet", model.config, may_differ=("backbone",), reinit=fresh),
             "grown_from": theirs.backbone}
 
 
@@ -95,8 +84,8 @@ def train_detector(catalog, out: Path, sprite_dir: Path, params: TrainParams = T
         load_backbone(model, backbone_weights)
     init = None
     if grow_from:
-        if init_weights:
-            raise ValueError("grow_from and init_weights both say where the network starts: give one")
+        if init_weights or distill_weights:
+            raise ValueError("grow_from is the grown network's start and its teacher: give it without init_weights or distill_weights")
         init, distill_weights = grow(model, grow_from), grow_from
     if init_weights:  # a head of another shape, or a new one, starts afresh on the checkpoint's features
         start = SegNetConfig.from_dict(load_checkpoint(init_weights, tensors=False)[1].get("config", {}))
