@@ -286,6 +286,10 @@ def cmd_bench(args) -> int:
         from workers.bench.gpu_pose import gpu_pose_bench
 
         gpu_pose_bench()
+    elif args.action == "train-step":
+        from workers.bench.train_step import train_step_bench
+
+        train_step_bench(device=args.device, iters=args.iters, threads=args.threads)
     elif args.action == "run":
         from workers.bench.run import run_bench
         from workers.config import parse_overrides
@@ -345,7 +349,8 @@ def cmd_train(args) -> int:
     s = _settings()
     sprites = SpriteParams(per_model=args.sprites_per_model)
     params = TrainParams(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed, workers=args.loader_workers,
-                         threads=args.threads, device=args.device)
+                         threads=args.threads, device=args.device,
+                         autocast={"auto": None, "on": True, "off": False}[args.autocast])
     if args.what == "detector":
         if args.grow_from and (args.distill or args.init):  # train_detector refuses it too, but only after the banks render
             raise SystemExit("--grow-from is the grown network's start and its teacher: give it without --init or --distill")
@@ -560,6 +565,9 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--loader-workers", type=int, default=1, help="sample-generating processes (0: in-process)")
         sp.add_argument("--threads", type=int, default=2, help="torch threads of the training process")
         sp.add_argument("--device", default="auto", help="cpu, cuda or auto (a GPU when torch sees one: bfloat16 autocast there)")
+        sp.add_argument("--autocast", default="auto", choices=["auto", "on", "off"],
+                        help="bfloat16 autocast of the forward pass and losses (auto: on a GPU only; 'on' also pays on a "
+                             "CPU with AVX512-BF16 or AMX: SegNet's step 2x faster here, docs/BENCHMARKS.md)")
         sp.add_argument("--no-resume", action="store_true", help="start over even if a resume checkpoint exists")
     t.set_defaults(func=cmd_train)
 
@@ -601,6 +609,10 @@ def build_parser() -> argparse.ArgumentParser:
     bm.add_argument("--config", nargs="*", default=[], metavar="FIELD=JSON", help="PipelineConfig overrides (workers/config.py)")
     _pose_bench_args(bsub.add_parser("pose", help="rotation network alone (GT boxes): Acc30 / MedErr per category"))
     bsub.add_parser("gpu", help="rotation network on CUDA: training img/s, latency at batch 1 and 64 (bfloat16, as training on a GPU)")
+    bts = bsub.add_parser("train-step", help="SegNet / PoseNet training step, float32 against bfloat16 autocast (decides --autocast)")
+    bts.add_argument("--device", default="cpu", help="cpu, cuda or auto")
+    bts.add_argument("--threads", type=int, default=2, help="torch threads, as train's --threads")
+    bts.add_argument("--iters", type=int, default=4, help="timed steps per case, after 2 warm-ups (the median is kept)")
     br = bsub.add_parser("run", help="run estimate on the test set and print the tables")
     br.add_argument("--set", default="out/bench/default")
     br.add_argument("--limit", type=int)

@@ -90,7 +90,7 @@ def test_train_detector_writes_weights_and_loss_curves(small_settings, tmp_path,
     # on from it with a fresh contact head, held to it as the teacher of its categories
     more = tmp_path / "segnet-contacts.safetensors"
     assert cli.main(["train", "detector", "--steps", "1", "--batch", "2", "--sprites-per-model", "2",
-                     "--loader-workers", "0", "--threads", "1", "--width", "32", "--boundary", "--init", str(out),
+                     "--loader-workers", "0", "--threads", "1", "--width", "32", "--boundary", "--init", str(out), "--autocast", "on",
                      "--distill", str(out), "--rendered-scenes", "2", "--rendered-multi", "2", "--rendered-multi-weight", "3",
                      "--out", str(more)]) == 0
     with pytest.raises(SystemExit, match="needs --rendered-scenes and --rendered-multi"):
@@ -100,6 +100,7 @@ def test_train_detector_writes_weights_and_loss_curves(small_settings, tmp_path,
     assert banks == ["rendered-scenes"] + ["rendered-multi"] * 3  # drawn 3x as often
     assert meta["config"]["boundary"] and meta["init"]["reinit"] == ["boundary_head."]
     assert meta["distill"] == out.name and meta["loss"]["distill"] == 1.0
+    assert meta["train"]["autocast"] is True  # --autocast on: bfloat16 on whatever device it ran on
     from workers.nets.segnet_codec import DecodeParams
 
     cuts = NetDetector(more, params=DecodeParams(vote_radius=4.0, cut_threshold=0.5))

@@ -127,6 +127,25 @@ def test_segnet_shapes_and_loss(backbone):
     assert net.sem_head[-1].weight.grad is not None
 
 
+def test_loss_under_bfloat16_autocast_sums_in_full_precision():
+    # the training loop's --autocast on: the convolutions run in bfloat16; autocast upcasts the losses' ops, so the
+    # totals stay in full precision and near float32's
+    torch.manual_seed(0)
+    net = SegNet(SegNetConfig(categories=("a", "b"), backbone="mobilenet_v3_small", boundary=True)).eval()
+    x = torch.rand(2, 3, 96, 128) * 255
+    inst, sem = _two_boxes(96, 128)
+    t = {k: torch.from_numpy(np.stack([v, v])) for k, v in encode(inst, sem).items()}
+    w = SegNetLossWeights(center_loss="focal")
+    full = segnet_loss(net(x), t, w)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = net(x)
+        half = segnet_loss(out, t, w)
+    assert out["semantic"].dtype == torch.bfloat16
+    for k, v in half.items():
+        assert v.dtype == full[k].dtype != torch.bfloat16, k
+        assert abs(float(v) - float(full[k])) <= 0.05 * abs(float(full[k])) + 1e-3, (k, float(v), float(full[k]))
+
+
 def test_weights_round_trip(tmp_path):
     cfg = SegNetConfig(categories=("chair", "car"))
     net = SegNet(cfg)
