@@ -2,7 +2,7 @@
 bfloat16 autocast, on this machine's device, with the real losses and the optimiser step.
 Synthetic inputs: this measures the network, not the data pipeline (the training log's wall_s
 holds that). It decides `cadpose train ... --autocast on` on a CPU: CPUs with AVX512-BF16 or AMX
-run bfloat16 convolutions faster than float32 ones; older ones run them slower.
+run bfloat16 convolutions faster than float32 ones; CPUs without them may run them slower.
 Prints one JSON line per network and precision.
 """
 from __future__ import annotations
