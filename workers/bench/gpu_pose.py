@@ -38,24 +38,31 @@ def _time(fn, iters: int, dev: torch.device) -> float:
     return (time.perf_counter() - t) / iters
 
 
-def measure(backbone: str, size: int, device: str = "cuda", iters: int = 20, batch: int = 64) -> dict:
-    """Training img/s at `batch` and inference ms at batch 1 and `batch`, mixed precision."""
-    dev = resolve_device(device)
-    cuda = dev.type == "cuda"
-    cfg = PoseNetConfig(backbone=backbone, variant="proposed", input_size=size, categories=tuple("abcdefghij"))
-    model = PoseNet(cfg).to(dev)
+def pose_training_case(backbone: str, size: int, batch: int, dev: torch.device):
+    """The proposed variant on `dev` (10 categories), a synthetic batch and its loss function:
+    (model, images, loss_of(outputs) -> total). Shared with `cadpose bench train-step`."""
+    model = PoseNet(PoseNetConfig(backbone=backbone, variant="proposed", input_size=size,
+                                  categories=tuple("abcdefghij"))).to(dev)
     weights = PoseLossWeights.for_variant("proposed")
-    opt = torch.optim.AdamW(model.parameters(), 1e-3)
     g = torch.Generator(device=dev).manual_seed(0)
     x = torch.rand(batch, 3, size, size, device=dev, generator=g) * 255
     target = {k: torch.rand(batch, device=dev, generator=g) * r - o for k, (r, o) in
               {"azimuth": (360, 0), "elevation": (120, 30), "inplane": (40, 20)}.items()}
     target["category"] = torch.randint(0, 10, (batch,), device=dev, generator=g)
+    return model, x, lambda out: pose_loss(out, target, weights)["total"]
+
+
+def measure(backbone: str, size: int, device: str = "cuda", iters: int = 20, batch: int = 64) -> dict:
+    """Training img/s at `batch` and inference ms at batch 1 and `batch`, mixed precision."""
+    dev = resolve_device(device)
+    cuda = dev.type == "cuda"
+    model, x, loss_of = pose_training_case(backbone, size, batch, dev)
+    opt = torch.optim.AdamW(model.parameters(), 1e-3)
     losses = []
 
     def step():
         with torch.autocast(dev.type, dtype=torch.bfloat16):
-            loss = pose_loss(model(x), target, weights)["total"]
+            loss = loss_of(model(x))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

@@ -13,8 +13,7 @@ import time
 import numpy as np
 import torch
 
-from workers.nets.pose_losses import PoseLossWeights, pose_loss
-from workers.nets.posenet import PoseNet, PoseNetConfig
+from workers.bench.gpu_pose import pose_training_case
 from workers.nets.segnet import SegNet, SegNetConfig, SegNetLossWeights, segnet_loss
 from workers.nets.segnet_codec import encode
 from workers.nets.weights import resolve_device
@@ -22,27 +21,17 @@ from workers.nets.weights import resolve_device
 # (network, backbone, input width, height, batch): the shipped training sizes
 CONFIGS = (("segnet", "mobilenet_v3_small", 384, 288, 16), ("segnet", "mobilenet_v3_large", 384, 288, 16),
            ("posenet", "mobilenet_v3_small", 192, 192, 32))
-_CATEGORIES = tuple("abcdefghij")
 
 
 def _segnet_case(backbone: str, w: int, h: int, batch: int, dev: torch.device):
-    model = SegNet(SegNetConfig(categories=_CATEGORIES, backbone=backbone, boundary=True))
+    model = SegNet(SegNetConfig(categories=tuple("abcdefghij"), backbone=backbone, boundary=True))
     inst = np.zeros((h, w), np.int32)  # two touching boxes, so every loss term (contacts included) is live
     inst[h // 4: 3 * h // 4, w // 8: w // 2] = 1
     inst[h // 3: 5 * h // 6, w // 2: 7 * w // 8] = 2
     target = {k: torch.from_numpy(np.stack([v] * batch)).to(dev) for k, v in encode(inst, np.clip(inst, 0, 2).astype(np.uint8)).items()}
     weights = SegNetLossWeights(center_loss="focal")
-    return model, (batch, 3, h, w), lambda out: segnet_loss(out, target, weights)["total"]
-
-
-def _posenet_case(backbone: str, size: int, batch: int, dev: torch.device):
-    model = PoseNet(PoseNetConfig(backbone=backbone, variant="proposed", input_size=size, categories=_CATEGORIES))
-    g = torch.Generator().manual_seed(0)
-    target = {k: (torch.rand(batch, generator=g) * r - o).to(dev) for k, (r, o) in
-              {"azimuth": (360, 0), "elevation": (120, 30), "inplane": (40, 20)}.items()}
-    target["category"] = torch.randint(0, len(_CATEGORIES), (batch,), generator=g).to(dev)
-    weights = PoseLossWeights.for_variant("proposed")
-    return model, (batch, 3, size, size), lambda out: pose_loss(out, target, weights)["total"]
+    x = torch.rand((batch, 3, h, w), device=dev) * 255
+    return model.to(dev), x, lambda out: segnet_loss(out, target, weights)["total"]
 
 
 def measure(net: str, backbone: str, w: int, h: int, batch: int, autocast: bool, device: str = "cpu",
@@ -50,11 +39,10 @@ def measure(net: str, backbone: str, w: int, h: int, batch: int, autocast: bool,
     """Median seconds of one training step (forward, loss, backward, AdamW step) after warm-ups."""
     dev = resolve_device(device)
     torch.manual_seed(0)
-    model, shape, loss_of = (_segnet_case(backbone, w, h, batch, dev) if net == "segnet"
-                             else _posenet_case(backbone, w, batch, dev))
-    model.to(dev).train()
+    model, x, loss_of = (_segnet_case(backbone, w, h, batch, dev) if net == "segnet"
+                         else pose_training_case(backbone, w, batch, dev))  # PoseNet as `cadpose bench gpu` trains it
+    model.train()
     opt = torch.optim.AdamW(model.parameters(), 1e-4)
-    x = torch.rand(shape, device=dev) * 255
     times, losses = [], []
     for i in range(warmup + iters):
         t = time.perf_counter()
