@@ -377,7 +377,7 @@ def cmd_train(args) -> int:
             scene = replace(scene, rendered_dirs=tuple(map(str, banks)), rendered_p=scene.rendered_p or 0.5)
         path = train_detector(_catalog(), out, s.data_dir / "train" / "sprites", params, sprite_params=sprites,
                               scene=scene, net=SegNetConfig(backbone=args.backbone, width=args.width, center_depth=args.center_depth,
-                                                 boundary=args.boundary),
+                                                 boundary=args.boundary, input_long_side=args.input_long_side),
                               resume=not args.no_resume,
                               backbone_weights=args.backbone_weights, init_weights=args.init,
                               loss=SegNetLossWeights(center_loss=args.center_loss, distill=args.distill_weight if args.distill else 0.0,
@@ -495,6 +495,9 @@ def build_parser() -> argparse.ArgumentParser:
     td = tsub.add_parser("detector", help="SegNet, the embedded detector (progress bar, checkpoints, resume)")
     td.add_argument("--backbone", default="mobilenet_v3_small", choices=["mobilenet_v3_small", "mobilenet_v3_large"])
     td.add_argument("--width", type=int, default=64, help="decoder channels (SegNetConfig.width)")
+    td.add_argument("--input-long-side", type=int, default=384, metavar="PX",
+                    help="the photo's long side at inference (SegNetConfig.input_long_side): train on scenes of "
+                         "that long side (--scene width=... height=...), the size the network will see")
     td.add_argument("--scene", nargs="*", default=[], metavar="FIELD=JSON",
                     help="training-scene overrides (workers/training/scenes.py SceneParams), e.g. occluder_p=0.5 near_p=0.6")
     td.add_argument("--rendered-scenes", type=int, default=0, metavar="N",

@@ -66,7 +66,8 @@ def test_estimate_bad_photo_prints_error_envelope(small_settings, tmp_path, use_
 
 def test_train_detector_writes_weights_and_loss_curves(small_settings, tmp_path, use_data_dir, capsys):
     """A two-step run through the CLI (CenterNet's focal loss for the centres): weights that load,
-    the loss in their metadata, and the loss curves as a picture."""
+    the loss in their metadata, and the loss curves as a picture; then fine-tunes from it (a
+    contact head, another input size, a teacher) and a larger backbone grown from it."""
     import cv2
 
     from workers.nets.weights import load_checkpoint
@@ -91,6 +92,7 @@ def test_train_detector_writes_weights_and_loss_curves(small_settings, tmp_path,
     more = tmp_path / "segnet-contacts.safetensors"
     assert cli.main(["train", "detector", "--steps", "1", "--batch", "2", "--sprites-per-model", "2",
                      "--loader-workers", "0", "--threads", "1", "--width", "32", "--boundary", "--init", str(out), "--autocast", "on",
+                     "--input-long-side", "160", "--scene", "width=160", "height=120",
                      "--distill", str(out), "--rendered-scenes", "2", "--rendered-multi", "2", "--rendered-multi-weight", "3",
                      "--out", str(more)]) == 0
     with pytest.raises(SystemExit, match="needs --rendered-scenes and --rendered-multi"):
@@ -101,10 +103,11 @@ def test_train_detector_writes_weights_and_loss_curves(small_settings, tmp_path,
     assert meta["config"]["boundary"] and meta["init"]["reinit"] == ["boundary_head."]
     assert meta["distill"] == out.name and meta["loss"]["distill"] == 1.0
     assert meta["train"]["autocast"] is True  # --autocast on: bfloat16 on whatever device it ran on
+    assert meta["config"]["input_long_side"] == 160  # a fine-tune at another size keeps the weights, runs at its own
     from workers.nets.segnet_codec import DecodeParams
 
     cuts = NetDetector(more, params=DecodeParams(vote_radius=4.0, cut_threshold=0.5))
-    assert "+cuts(t0.5" in cuts.version
+    assert "+cuts(t0.5" in cuts.version and cuts.config.input_long_side == 160
     cuts.detect(np.zeros((96, 128, 3), np.uint8), max_objects=3)
 
     # a larger backbone grown from it: its decoder and heads, the laterals regressed on its own

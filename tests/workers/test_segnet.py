@@ -58,6 +58,33 @@ def test_decode_recovers_the_instances_from_perfect_outputs():
         assert 0 < d.score <= 1
 
 
+def test_decode_params_at_another_input_size_by_hand():
+    """Lengths in cells scale by s, counts of cells by s squared (the NMS window stays odd)."""
+    p = DecodeParams(vote_radius=4.0).at_scale(512 / 384)
+    assert (p.nms_kernel, p.min_area_cells, p.vote_min_cells, p.cut_min_cells) == (9, 11, 71, 36)  # 7*4/3=9.3; 6, 40, 20 x 16/9
+    assert p.vote_radius == pytest.approx(16 / 3) and p.center_threshold == 0.15 and p.cut_min_frac == 0.2
+    assert DecodeParams().at_scale(1.0) == DecodeParams() and DecodeParams().at_scale(2.0).nms_kernel == 15
+    small = DecodeParams().at_scale(0.1)  # 40 x 0.01 rounds to 0: still one cell, a window of 1
+    assert (small.nms_kernel, small.min_area_cells, small.vote_min_cells, small.cut_min_cells) == (1, 1, 1, 1)
+
+
+def test_a_photo_decoded_at_twice_the_size_keeps_the_same_instances_with_scaled_params():
+    """A 4-cell speck is below min_area_cells (6) at 1x; at 2x it holds 16 cells, so only the
+    scaled parameters (24) still drop it."""
+    def scene(k):
+        inst = np.zeros((64 * k, 96 * k), np.int32)
+        inst[8 * k:48 * k, 8 * k:48 * k] = 1
+        inst[20 * k:28 * k, 72 * k:80 * k] = 2  # 8 x 8 px at 1x: 2 x 2 cells
+        return inst, (inst > 0).astype(np.uint8)
+
+    one = decode(*_perfect_logits(encode(*scene(1)), 2), out_hw=(64, 96))
+    inst, sem = scene(2)
+    logits = _perfect_logits(encode(inst, sem), 2)
+    assert len(one) == 1
+    assert len(decode(*logits, out_hw=inst.shape)) == 2
+    assert len(decode(*logits, out_hw=inst.shape, params=DecodeParams().at_scale(2.0))) == 1
+
+
 def test_decode_splits_touching_objects_of_one_category():
     inst = np.zeros((64, 128), np.int32)
     inst[10:54, 10:64] = 1

@@ -6,7 +6,7 @@ cell to its instance's centroid, in cells, divided by the map's short side.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -79,6 +79,22 @@ class DecodeParams:
     cut_min_frac: float = 0.2  # ... into the parts left that hold at least this share of it ...
     cut_min_cells: int = 20  # ... and this many cells
     cut_other_category: bool = False  # ... only when two of those parts are named different categories
+
+    def at_scale(self, s: float) -> "DecodeParams":
+        """These parameters for an input s times the long side they are given for (TUNED_SIDE): the
+        lengths in cells scale by s, the counts of cells by s squared, so a network run at 512 px
+        decodes as one at 384 does (measured: unscaled, its votes add false instances)."""
+        if s == 1.0:
+            return self
+        odd = 2 * int(self.nms_kernel * s / 2) + 1  # the odd window nearest k * s (7 -> 9 at 4/3, 15 at 2)
+        def count(n: int) -> int:  # at least one cell: a zero would let every speck through
+            return max(1, int(round(n * s * s)))
+
+        return replace(self, nms_kernel=odd, vote_radius=self.vote_radius * s, min_area_cells=count(self.min_area_cells),
+                       vote_min_cells=count(self.vote_min_cells), cut_min_cells=count(self.cut_min_cells))
+
+
+TUNED_SIDE = 384  # the input long side DecodeParams' defaults were chosen at (SegNet v4-v9x's)
 
 
 def _main_parts(cells: np.ndarray, min_frac: float) -> np.ndarray:

@@ -3,7 +3,8 @@
 The work image is resized to the network's long side (config.input_long_side, 384 px; both
 sides multiples of 4) and padded to multiples of 32; instances are decoded at 1/4 resolution
 (Panoptic-DeepLab grouping) and their masks upsampled to the work image (foreground probability
-bilinearly, so outlines are smooth).
+bilinearly, so outlines are smooth). The decoding's parameters count cells of a 384 px input; a
+network that runs at another long side gets them scaled (DecodeParams.at_scale).
 
 A request that wants several objects can be detected by a second SegNet (``several_weights``,
 by default v9x, whose contact head cuts merged neighbours apart); one-object requests and client
@@ -34,7 +35,7 @@ import torch
 from cad_store.views import mask_bbox
 from workers.nets.inference import fast_cpu
 from workers.nets.segnet import SegNet, SegNetConfig
-from workers.nets.segnet_codec import DecodeParams, decode
+from workers.nets.segnet_codec import TUNED_SIDE, DecodeParams, decode
 from workers.nets.weights import SHIPPED_DIR, load_network
 from workers.stages.detect import Instance, clip_hint, check_rgb
 from workers.stages.mask_edges import EdgeSnap, snap_to_edges
@@ -147,6 +148,7 @@ class NetDetector:
             bnd = None if bnd is None else bnd[0]
         # votes and cuts part neighbours; on one-object photos they cut the object as often
         params = self.params if several else replace(self.params, vote_radius=0.0, cut_threshold=0.0)
+        params = params.at_scale(side / TUNED_SIDE)  # the parameters count cells of a 384 px input
         return decode(sem, ctr, off, (H, W), valid_hw=(h4, w4), params=params, boundary_logits=bnd)
 
     def _instance(self, d, offset_xy=(0, 0), full_hw=None, clip_box=None) -> Instance | None:

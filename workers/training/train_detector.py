@@ -58,7 +58,7 @@ def grow(model: SegNet, source: str) -> dict:
     where the source's training ended instead of from scratch. Returns the meta's "init" record."""
     theirs = SegNetConfig.from_dict(load_checkpoint(source, tensors=False)[1].get("config", {}))
     fresh = ("backbone.", "lateral.")
-    return {**warm_start(model, source, "segnet", model.config, may_differ=("backbone",), reinit=fresh),
+    return {**warm_start(model, source, "segnet", model.config, may_differ=("backbone", "input_long_side"), reinit=fresh),
             "grown_from": theirs.backbone}
 
 
@@ -91,7 +91,9 @@ def train_detector(catalog, out: Path, sprite_dir: Path, params: TrainParams = T
         start = SegNetConfig.from_dict(load_checkpoint(init_weights, tensors=False)[1].get("config", {}))
         heads = {"center_depth": "center_head.", "boundary": "boundary_head."}
         differ = tuple(f for f in heads if getattr(start, f) != getattr(net, f))
-        init = warm_start(model, init_weights, "segnet", net, may_differ=differ, reinit=tuple(heads[f] for f in differ))
+        # a fine-tune at another input size keeps every weight (the network is convolutional)
+        init = warm_start(model, init_weights, "segnet", net, may_differ=differ + ("input_long_side",),
+                          reinit=tuple(heads[f] for f in differ))
     ds = SceneDataset(sprites, categories, scene, params.seed, params.steps * params.batch)
     meta = {"kind": "segnet", "config": net.to_dict(), "scene": asdict(scene), "sprites": asdict(sprite_params),
             "catalog_models": len(sprites), "loss": asdict(loss)}
