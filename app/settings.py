@@ -69,7 +69,7 @@ class Settings(BaseSettings):
                                   "CADPOSE_DETECTOR_WEIGHTS' (each the better at its job, measured: docs/BENCHMARKS.md)")
     detector_several_weights: Path | None = Field(
         default=None, description="net, with CADPOSE_DETECTOR_SEVERAL: that network's weights file (default: the "
-                                  "shipped SegNet v9x, trained on to part neighbours)")
+                                  "shipped SegNet v14b: v9x, trained on to part neighbours, fine-tuned at 512 px)")
     detector_cut_threshold: float = Field(
         default=0.9, description="net, when a request wants several objects and the SegNet weights have a contact "
                                  "head (SegNetConfig.boundary): an instance is cut where that head's probability is at "

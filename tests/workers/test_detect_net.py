@@ -187,7 +187,7 @@ def test_several_object_requests_run_the_several_network_and_one_object_requests
     both = NetDetector(default_weights(), device="cpu", params=params, several_weights=default_several_weights())
     first = NetDetector(default_weights(), device="cpu", params=params)
     second = NetDetector(default_several_weights(), device="cpu", params=params)
-    assert "+several(segnet-v9x)" in both.version and "+cuts(t0.9" in both.version
+    assert "+several(segnet-v14b)" in both.version and "+cuts(t0.9" in both.version
     assert "+several" not in first.version and "+cuts" not in first.version  # v6 has no contact head
     same = NetDetector(default_weights(), device="cpu", several_weights=default_weights())
     assert same.several_model is None  # the same file twice: one network
@@ -223,8 +223,8 @@ def test_a_several_network_with_other_categories_is_refused(tmp_path):
 def test_the_default_detector_parts_neighbours_with_the_several_network(env, small_settings):
     """The default settings (make_detector): on photos of 2-3 touching catalog objects (the
     multi-object yardstick's generator, seed 11, scenes 0-29), asked for several objects, the
-    several-object network (v9x, votes and cuts) finds more of the true objects than the same
-    detector with CADPOSE_DETECTOR_SEVERAL off (v6 with votes). Measured: 50 -> 53 of 75."""
+    several-object network (v14b, votes and cuts) finds more of the true objects than the same
+    detector with CADPOSE_DETECTOR_SEVERAL off (v6 with votes). Measured: 50 -> 57 of 75 (v9x: 53)."""
     import cv2
 
     from workers.bench.detect_eval import match_detections
@@ -236,7 +236,7 @@ def test_the_default_detector_parts_neighbours_with_the_several_network(env, sma
     assert small_settings.detector_several and small_settings.detector_several_weights is None
     det = make_detector(small_settings)
     v6 = make_detector(small_settings.model_copy(update={"detector_several": False}))
-    assert "+several(segnet-v9x)" in det.version and "+several" not in v6.version
+    assert "+several(segnet-v14b)" in det.version and "+several" not in v6.version
     models = sample_models(catalog)
     old = new = n_gt = 0
     for index in range(30):

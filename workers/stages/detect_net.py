@@ -7,8 +7,9 @@ bilinearly, so outlines are smooth). The decoding's parameters count cells of a 
 network that runs at another long side gets them scaled (DecodeParams.at_scale).
 
 A request that wants several objects can be detected by a second SegNet (``several_weights``,
-by default v9x, whose contact head cuts merged neighbours apart); one-object requests and client
-boxes always use the first (v6), which is better alone (measured: docs/BENCHMARKS.md "Two networks").
+by default v14b: v9x, whose contact head cuts merged neighbours apart, fine-tuned at 512 px, where
+neighbours lie more cells apart); one-object requests and client boxes always use the first (v6),
+which is better alone (measured: docs/BENCHMARKS.md "Two networks", "SegNet v14a / v14b").
 
 SegNet finds the objects and names their category; each mask is then re-segmented
 (CADPOSE_DETECTOR_REFINE, CADPOSE_MASK_REFINER), by default twice, both started from SegNet's own
@@ -58,7 +59,7 @@ def default_weights() -> Path:
 
 
 def default_several_weights() -> Path:
-    return SHIPPED_DIR / "segnet-v9x.safetensors"
+    return SHIPPED_DIR / "segnet-v14b.safetensors"
 
 
 def _segnet(weights: str | Path, device: str, runtime: str) -> tuple:
