@@ -359,12 +359,15 @@ def cmd_train(args) -> int:
         from workers.nets.segnet import SegNetConfig, SegNetLossWeights
         from workers.training.train_detector import train_detector
 
-        ensure_ready()
-        out = Path(args.out) if args.out else s.data_dir / "train" / "segnet.safetensors"
         from workers.config import parse_overrides
         from workers.training.scenes import SceneParams
 
         scene = SceneParams(**parse_overrides(args.scene, SceneParams))
+        if args.input_long_side is not None and args.input_long_side != max(scene.width, scene.height):
+            raise SystemExit(f"--input-long-side {args.input_long_side} with {scene.width} x {scene.height} scenes: "
+                             "train on scenes of the size the network will run at (--scene width=... height=...)")
+        ensure_ready()
+        out = Path(args.out) if args.out else s.data_dir / "train" / "segnet.safetensors"
         if args.rendered_scenes:
             from dataclasses import replace
 
@@ -377,7 +380,8 @@ def cmd_train(args) -> int:
             scene = replace(scene, rendered_dirs=tuple(map(str, banks)), rendered_p=scene.rendered_p or 0.5)
         path = train_detector(_catalog(), out, s.data_dir / "train" / "sprites", params, sprite_params=sprites,
                               scene=scene, net=SegNetConfig(backbone=args.backbone, width=args.width, center_depth=args.center_depth,
-                                                 boundary=args.boundary, input_long_side=args.input_long_side),
+                                                 boundary=args.boundary,
+                                                 **({"input_long_side": args.input_long_side} if args.input_long_side else {})),
                               resume=not args.no_resume,
                               backbone_weights=args.backbone_weights, init_weights=args.init,
                               loss=SegNetLossWeights(center_loss=args.center_loss, distill=args.distill_weight if args.distill else 0.0,
@@ -495,9 +499,9 @@ def build_parser() -> argparse.ArgumentParser:
     td = tsub.add_parser("detector", help="SegNet, the embedded detector (progress bar, checkpoints, resume)")
     td.add_argument("--backbone", default="mobilenet_v3_small", choices=["mobilenet_v3_small", "mobilenet_v3_large"])
     td.add_argument("--width", type=int, default=64, help="decoder channels (SegNetConfig.width)")
-    td.add_argument("--input-long-side", type=int, default=384, metavar="PX",
-                    help="the photo's long side at inference (SegNetConfig.input_long_side): train on scenes of "
-                         "that long side (--scene width=... height=...), the size the network will see")
+    td.add_argument("--input-long-side", type=int, metavar="PX",
+                    help="the photo's long side at inference (SegNetConfig.input_long_side; its default unless given): "
+                         "the scenes' long side (--scene width=... height=...) must be the same")
     td.add_argument("--scene", nargs="*", default=[], metavar="FIELD=JSON",
                     help="training-scene overrides (workers/training/scenes.py SceneParams), e.g. occluder_p=0.5 near_p=0.6")
     td.add_argument("--rendered-scenes", type=int, default=0, metavar="N",

@@ -61,7 +61,8 @@ class Settings(BaseSettings):
                                    "finds more objects among several, a few fewer alone: docs/BENCHMARKS.md)")
     detector_vote_radius: float = Field(
         default=4.0, description="net, when a request wants several objects (max_objects > 1): foreground cells "
-                                 "(1/4 resolution) whose offsets point farther than this from every centre vote for "
+                                 "(1/4 resolution) whose offsets point farther than this (cells of a 384 px input; scaled for a "
+                                 "SegNet that runs at another size) from every centre vote for "
                                  "a centre SegNet's heatmap missed (two neighbours that show one peak); 0: off")
     detector_several: bool = Field(
         default=True, description="net: a request that wants several objects (max_objects > 1) is detected by the "

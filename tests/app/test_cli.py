@@ -95,6 +95,8 @@ def test_train_detector_writes_weights_and_loss_curves(small_settings, tmp_path,
                      "--input-long-side", "160", "--scene", "width=160", "height=120",
                      "--distill", str(out), "--rendered-scenes", "2", "--rendered-multi", "2", "--rendered-multi-weight", "3",
                      "--out", str(more)]) == 0
+    with pytest.raises(SystemExit, match="the size the network will run at"):
+        cli.main(["train", "detector", "--steps", "1", "--input-long-side", "512", "--out", str(tmp_path / "x.safetensors")])
     with pytest.raises(SystemExit, match="needs --rendered-scenes and --rendered-multi"):
         cli.main(["train", "detector", "--steps", "1", "--rendered-multi-weight", "3", "--out", str(tmp_path / "x.safetensors")])
     meta = load_checkpoint(more)[1]

@@ -86,7 +86,8 @@ class DecodeParams:
         decodes as one at 384 does (measured: unscaled, its votes add false instances)."""
         if s == 1.0:
             return self
-        odd = 2 * int(self.nms_kernel * s / 2) + 1  # the odd window nearest k * s (7 -> 9 at 4/3, 15 at 2)
+        odd = 2 * int(self.nms_kernel * s / 2) + 1  # the odd window nearest k * s, ties up (7 -> 9 at 4/3, 15 at 2)
+
         def count(n: int) -> int:  # at least one cell: a zero would let every speck through
             return max(1, int(round(n * s * s)))
 

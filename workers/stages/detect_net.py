@@ -1,7 +1,7 @@
 """The default detector: SegNet (workers/nets/segnet.py) from a safetensors weights file.
 
-The work image is resized to the network's long side (config.input_long_side, 384 px; both
-sides multiples of 4) and padded to multiples of 32; instances are decoded at 1/4 resolution
+The work image is resized to the network's long side (config.input_long_side: v6 384 px, v14b
+512; both sides multiples of 4) and padded to multiples of 32; instances are decoded at 1/4 resolution
 (Panoptic-DeepLab grouping) and their masks upsampled to the work image (foreground probability
 bilinearly, so outlines are smooth). The decoding's parameters count cells of a 384 px input; a
 network that runs at another long side gets them scaled (DecodeParams.at_scale).
