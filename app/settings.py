@@ -71,6 +71,10 @@ class Settings(BaseSettings):
     detector_several_weights: Path | None = Field(
         default=None, description="net, with CADPOSE_DETECTOR_SEVERAL: that network's weights file (default: the "
                                   "shipped SegNet v14b: v9x, trained on to part neighbours, fine-tuned at 512 px)")
+    detector_several_grabcut: bool = Field(
+        default=True, description="net, when a request wants several objects: GrabCut re-segments each object as "
+                                  "CADPOSE_MASK_REFINER says; false: MaskNet's masks alone (faster, measured: "
+                                  "docs/BENCHMARKS.md)")
     detector_cut_threshold: float = Field(
         default=0.9, description="net, when a request wants several objects and the SegNet weights have a contact "
                                  "head (SegNetConfig.boundary): an instance is cut where that head's probability is at "
@@ -93,8 +97,8 @@ class Settings(BaseSettings):
     # Service and queue.
     api_workers: int = Field(default=1, description="cadpose serve: API processes (uvicorn workers) behind the port")
     worker_threads: int = Field(
-        default=0, description="torch/OpenCV threads per worker process (0: all cores; cadpose serve --workers N "
-                               "sets cores / N)")
+        default=0, description="torch/OpenCV threads per worker process, and the detector's threads that refine "
+                               "several objects at once (0: all cores; cadpose serve --workers N sets cores / N)")
     api_keys: str = Field(default="", description="comma-separated Bearer keys; empty = no auth")
     job_ttl_s: int = 86400  # finished job records are kept this long
     image_ttl_s: int = 3600  # an upload waits at most this long for a worker

@@ -246,3 +246,58 @@ def test_the_default_detector_parts_neighbours_with_the_several_network(env, sma
         old += len(match_detections(v6.detect(rgb, max_objects=3), rec["objects"]))
         new += len(match_detections(det.detect(rgb, max_objects=3), rec["objects"]))
     assert new >= old + 2, (old, new, n_gt)
+
+
+def _multi_photos(catalog, n: int, seed: int = 11):
+    """(rgb, record) of the multi-object yardstick's generator: 2-3 touching catalog objects."""
+    import cv2
+
+    from workers.bench.make import sample_models
+    from workers.bench.make_multi import make_multi_sample
+
+    models = sample_models(catalog)
+    for index in range(n):
+        jpg, _, _, rec = make_multi_sample(models, seed=seed, index=index)
+        yield cv2.cvtColor(cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB), rec
+
+
+def test_several_objects_refined_on_threads_get_the_masks_one_thread_gives(env, small_settings):
+    """The default detector refines several objects at once (GrabCut and the edge snap on
+    threads, MaskNet on all crops in one batch): every mask, box, score and category is the one
+    the single-threaded detector gives."""
+    from workers.stages.detect import make_detector
+
+    catalog, _, _ = env
+    one = make_detector(small_settings.model_copy(update={"worker_threads": 1}))
+    two = make_detector(small_settings.model_copy(update={"worker_threads": 2}))
+    assert (one.refine_threads, two.refine_threads) == (1, 2) and two.union and two.edge_snap is not None
+    objects = 0
+    for rgb, _ in _multi_photos(catalog, 6):
+        a, b = one.detect(rgb, max_objects=3), two.detect(rgb, max_objects=3)
+        assert [(i.bbox, i.score, i.category, i.mask.tobytes()) for i in a] == \
+            [(i.bbox, i.score, i.category, i.mask.tobytes()) for i in b]
+        objects += len(a)
+    assert objects >= 12 and two._pool is not None  # several objects a photo: the threads were used
+
+
+def test_several_objects_without_grabcut_get_masknets_masks_and_one_object_requests_keep_it(env, small_settings):
+    """CADPOSE_DETECTOR_SEVERAL_GRABCUT=false: a request that wants several objects gets MaskNet's
+    masks alone (as CADPOSE_MASK_REFINER=net gives), one that wants one still the union with GrabCut's."""
+    from workers.stages.detect import make_detector
+
+    catalog, _, _ = env
+    default = make_detector(small_settings)
+    fast = make_detector(small_settings.model_copy(update={"detector_several_grabcut": False}))
+    net = make_detector(small_settings.model_copy(update={"mask_refiner": "net"}))
+    assert "+no-grabcut(several)" in fast.version and "no-grabcut" not in default.version + net.version
+
+    def key(found):
+        return [(i.bbox, i.category, i.mask.tobytes()) for i in found]
+
+    changed = 0
+    for rgb, _ in _multi_photos(catalog, 4):
+        several = fast.detect(rgb, max_objects=3)
+        assert key(several) == key(net.detect(rgb, max_objects=3))
+        changed += key(several) != key(default.detect(rgb, max_objects=3))
+        assert key(fast.detect(rgb, max_objects=3, wanted=1)) == key(default.detect(rgb, max_objects=3, wanted=1))
+    assert changed >= 2, changed  # GrabCut's part of the union is really left out

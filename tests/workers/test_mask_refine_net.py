@@ -190,3 +190,25 @@ def test_rendered_scenes_carry_segnets_masks_into_training_samples(small_setting
     other = NetDetector(default_weights(), edge_snap=EdgeSnap())
     build_rendered_bank(Catalog.from_settings(small_settings), root, 6, other, progress=False)
     assert stamp.read_text() == other.version != first
+
+
+def test_refining_several_masks_in_one_batch_gives_each_mask_alone(small_settings):
+    """NetMaskRefiner.refine_many (the detector's path for several objects): the shipped MaskNet on
+    all crops in one batch gives the masks refine() gives one at a time; an empty coarse mask is
+    given back as it is."""
+    from cad_store.catalog import Catalog
+    from tests.scenes import render_scene
+    from workers.stages.mask_refine_net import NetMaskRefiner
+
+    catalog = Catalog.from_settings(small_settings)
+    cad = {m.name: m.cad_id for m in catalog.list()}["car-kit/sedan"]
+    scene = render_scene(catalog, cad, 130, 10, -6, seed=1)
+    coarse = [simulate_coarse(scene.mask, np.random.default_rng(k)) for k in range(3)]
+    coarse.append(np.zeros_like(scene.mask))
+    refiner = NetMaskRefiner(device="cpu")
+    alone = [refiner.refine(scene.rgb, c) for c in coarse]
+    batch = refiner.refine_many(scene.rgb, coarse)
+    assert len(batch) == 4 and not batch[3].any()
+    for a, b in zip(alone[:3], batch[:3]):
+        assert _iou(a, b) > 0.999, _iou(a, b)  # the same network on the same crops (batched kernels may round apart)
+    assert all(_iou(b, scene.mask) > 0.8 for b in batch[:3])

@@ -16,6 +16,7 @@ image. bboxes are [x0, y0, x1, y1] float in work-image pixels, pixel-edge coordi
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -114,7 +115,9 @@ def make_detector(settings) -> Detector:
                            union=method == "union", edge_snap=EdgeSnap() if settings.mask_edge_snap else None,
                            flip=settings.detector_flip, runtime=settings.net_runtime,
                            several_weights=(settings.detector_several_weights or default_several_weights())
-                           if settings.detector_several else None)
+                           if settings.detector_several else None,
+                           refine_threads=settings.worker_threads or os.cpu_count() or 1,
+                           several_grabcut=settings.detector_several_grabcut)
     if kind == "maskrcnn":
         from workers.stages.detect_maskrcnn import MaskRCNNConfig, MaskRCNNDetector
 

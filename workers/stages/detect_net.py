@@ -17,7 +17,8 @@ mask, and united (``union``): GrabCut (``refine_grabcut``, workers/stages/mask_r
 the photo's edges (median mask IoU 0.83 -> 0.91 on the yardstick, ~25 ms per object); MaskNet
 (``refiner``, workers/stages/mask_refine_net.py: 0.91, ~8 ms) keeps parts GrabCut drops; then
 (``edge_snap``, workers/stages/mask_edges.py) the united outline is moved onto the photo's edges
-at full size. Either
+at full size. Several objects' refinements run at once (GrabCut and the snap on threads,
+MaskNet on all crops in one batch), each giving the mask it gives alone. Either
 alone, or MaskNet then GrabCut seeded by its mask, are options (docs/BENCHMARKS.md, "MaskNet: a
 mask refiner trained here"). With a client box, GrabCut segments inside
 that box, started from the box alone (SegNet's masks of such crops are worse seeds, measured), and
@@ -26,6 +27,7 @@ than any in training), still gives the category.
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
@@ -75,7 +77,8 @@ class NetDetector:
     def __init__(self, weights: str | Path, device: str = "auto", params: DecodeParams = DecodeParams(),
                  hint_margin: float = 0.5, hint_grabcut: bool = True, refine_grabcut: bool = False, refiner=None,
                  union: bool = False, edge_snap: EdgeSnap | None = None, flip: bool = False,
-                 runtime: str = "auto", several_weights: str | Path | None = None):
+                 runtime: str = "auto", several_weights: str | Path | None = None, refine_threads: int = 1,
+                 several_grabcut: bool = True):
         self.model, self.config, self.device = _segnet(weights, device, runtime)
         # a second network for requests that want several objects (measured: one trained on to part
         # neighbours finds more of them and loses one-object photos, so each request gets the better one)
@@ -95,6 +98,10 @@ class NetDetector:
         # object is where either says it is (each misses parts the other keeps: measured better than either)
         self.union = union and refiner is not None and refine_grabcut
         self.edge_snap = edge_snap  # no box: each final mask's outline moved onto the photo's edges
+        # several objects wanted: False skips GrabCut, MaskNet's masks alone (measured: docs/BENCHMARKS.md)
+        self.several_grabcut = several_grabcut or refiner is None
+        self.refine_threads = max(1, int(refine_threads))  # several objects' refinements at once
+        self._pool = None  # their threads, started by the first photo with several objects
         self.refine_params = SeededGrabCut()
         self.hint_params = SeededGrabCut(enlarge=0.0, slack=0.0, iters=3)  # outside the client's box is background
         self.categories = list(self.config.categories)
@@ -110,6 +117,8 @@ class NetDetector:
             self.version += "+flip"
         if self.several_model is not None:
             self.version += f"+several({Path(several_weights).stem})"
+        if not self.several_grabcut and refine_grabcut:
+            self.version += "+no-grabcut(several)"
         if params.vote_radius > 0:
             self.version += f"+votes(r{params.vote_radius:g},n{params.vote_min_cells},several)"
         if params.cut_threshold > 0 and (self.several_config or self.config).boundary:
@@ -178,12 +187,48 @@ class NetDetector:
         mask = refine_mask(rgb, inst.mask if seeded else None, params or self.refine_params, box=box)
         return _remasked(inst, mask, box)
 
-    def _net_refined(self, rgb: np.ndarray, inst: Instance) -> Instance:
-        return _remasked(inst, self.refiner.refine(rgb, inst.mask))
+    def _threads(self, n: int) -> ThreadPoolExecutor | None:
+        """The refinement threads when n objects' work can share them (OpenCV's GrabCut and
+        guided filter release the GIL); None for one object or one thread."""
+        if n < 2 or self.refine_threads < 2:
+            return None
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(self.refine_threads, thread_name_prefix="refine")
+        return self._pool
 
-    def _united(self, rgb: np.ndarray, inst: Instance) -> Instance:
-        """GrabCut's and the refiner's masks, each seeded by SegNet's, united."""
-        return _remasked(inst, refine_mask(rgb, inst.mask, self.refine_params) | self.refiner.refine(rgb, inst.mask))
+    def _map(self, fn, items: list) -> list:
+        pool = self._threads(len(items))
+        return [fn(i) for i in items] if pool is None else list(pool.map(fn, items))
+
+    def _refined_all(self, rgb: np.ndarray, out: list[Instance], grabcut: bool = True) -> list[Instance]:
+        """Each instance's mask re-segmented (CADPOSE_MASK_REFINER) and snapped to the photo's
+        edges. The objects' GrabCuts run on the threads while MaskNet takes all of their crops
+        in one batch; every mask is the one the object alone would get (each GrabCut seeds
+        OpenCV's thread RNG itself). grabcut False: MaskNet's masks without GrabCut's (where
+        there is a MaskNet)."""
+        if not out:
+            return out
+        masks = [i.mask for i in out]
+        grab = None
+        union = self.union and grabcut
+        grabcut = self.refine_grabcut and (grabcut or self.refiner is None)
+        if grabcut and (union or self.refiner is None):  # seeded by SegNet's masks: start now
+            pool = self._threads(len(masks))
+            grab = ([_Done(refine_mask(rgb, m, self.refine_params)) for m in masks] if pool is None
+                    else [pool.submit(refine_mask, rgb, m, self.refine_params) for m in masks])
+        if self.refiner is not None:
+            net = self.refiner.refine_many(rgb, masks)
+            if union:
+                masks = [g.result() | n for g, n in zip(grab, net)]
+            elif grabcut:  # net+grabcut: GrabCut seeded by MaskNet's mask
+                masks = self._map(lambda m: refine_mask(rgb, m, self.refine_params), net)
+            else:
+                masks = net
+        elif grab is not None:
+            masks = [g.result() for g in grab]
+        if self.edge_snap is not None:
+            masks = self._map(lambda m: snap_to_edges(rgb, m, self.edge_snap), masks)
+        return [_remasked(i, m) for i, m in zip(out, masks)]
 
     # -- the Detector interface ----------------------------------------------------------------
     def detect(self, rgb: np.ndarray, max_objects: int = 1, hint_bbox=None, wanted: int | None = None) -> list[Instance]:
@@ -192,17 +237,8 @@ class NetDetector:
         if hint_bbox is None:
             several = (max_objects if wanted is None else wanted) > 1
             out = [self._instance(d) for d in self._run(rgb, several)]
-            out = [i for i in out if i is not None][: max(1, int(max_objects))]
-            if self.union:
-                out = [self._united(rgb, i) for i in out]
-            else:
-                if self.refiner is not None:
-                    out = [self._net_refined(rgb, i) for i in out]
-                if self.refine_grabcut:
-                    out = [self._refined(rgb, i) for i in out]
-            if self.edge_snap is None:
-                return out
-            return [_remasked(i, snap_to_edges(rgb, i.mask, self.edge_snap)) for i in out]
+            return self._refined_all(rgb, [i for i in out if i is not None][: max(1, int(max_objects))],
+                                     grabcut=self.several_grabcut or not several)
         x0, y0, x1, y1 = clip_hint(hint_bbox, W, H)
         m = self.hint_margin * max(x1 - x0, y1 - y0)
         cx0, cy0 = int(max(0, np.floor(x0 - m))), int(max(0, np.floor(y0 - m)))
@@ -221,6 +257,16 @@ class NetDetector:
             box[int(np.ceil(y0)):int(np.floor(y1)) + 1, int(np.ceil(x0)):int(np.floor(x1)) + 1] = True
             return [Instance(bbox=(x0, y0, x1, y1), mask=box, score=0.0)]
         return [best]
+
+
+class _Done:
+    """A result already computed, read like a Future's."""
+
+    def __init__(self, value):
+        self.value = value
+
+    def result(self):
+        return self.value
 
 
 def _remasked(inst: Instance, mask: np.ndarray, box=None) -> Instance:

@@ -100,10 +100,28 @@ class NetMaskRefiner:
             p = torch.sigmoid(self.model(x))[0, 0].float().cpu().numpy()
         return paste_crop(p, window, rgb.shape[:2])
 
-    def refine(self, rgb: np.ndarray, coarse: np.ndarray) -> np.ndarray:
-        """The re-segmented (H, W) bool mask; the coarse mask itself when nothing is left."""
-        p = self.probability(rgb, coarse)
+    def probabilities(self, rgb: np.ndarray, coarse: list[np.ndarray]) -> list[np.ndarray | None]:
+        """probability() of each coarse mask, the crops in one batch (one pass of the network
+        instead of one per object)."""
+        windows = [None if (bb := mask_bbox(c)) is None else crop_window(bb, self.config.context) for c in coarse]
+        crops = [crop_input(rgb, c, w, self.config.size) for c, w in zip(coarse, windows) if w is not None]
+        if not crops:
+            return [None] * len(coarse)
+        x = torch.from_numpy(np.stack(crops)).to(self.device)
+        with torch.inference_mode():
+            p = iter(torch.sigmoid(self.model(x))[:, 0].float().cpu().numpy())
+        return [None if w is None else paste_crop(next(p), w, rgb.shape[:2]) for w in windows]
+
+    def _mask(self, p: np.ndarray | None, coarse: np.ndarray) -> np.ndarray:
         if p is None:
             return coarse
         out = clean_mask(p >= self.threshold, DEFAULT_CONFIG)
         return out if out.any() else coarse
+
+    def refine(self, rgb: np.ndarray, coarse: np.ndarray) -> np.ndarray:
+        """The re-segmented (H, W) bool mask; the coarse mask itself when nothing is left."""
+        return self._mask(self.probability(rgb, coarse), coarse)
+
+    def refine_many(self, rgb: np.ndarray, coarse: list[np.ndarray]) -> list[np.ndarray]:
+        """refine() of each coarse mask, the network run once on all of their crops."""
+        return [self._mask(p, c) for p, c in zip(self.probabilities(rgb, coarse), coarse)]
