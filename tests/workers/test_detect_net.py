@@ -277,7 +277,13 @@ def test_several_objects_refined_on_threads_get_the_masks_one_thread_gives(env, 
         assert [(i.bbox, i.score, i.category, i.mask.tobytes()) for i in a] == \
             [(i.bbox, i.score, i.category, i.mask.tobytes()) for i in b]
         objects += len(a)
+        if len(a) >= 2:
+            busy, busy_masks = rgb, [i.mask.tobytes() for i in a]
     assert objects >= 12 and two._pool is not None  # several objects a photo: the threads were used
+    parent = two._pool
+    two._pool_pid = -1  # as in a forked child, which has none of the parent's threads: a pool of its own
+    assert [i.mask.tobytes() for i in two.detect(busy, max_objects=3)] == busy_masks
+    assert two._pool is not parent
 
 
 def test_several_objects_without_grabcut_get_masknets_masks_and_one_object_requests_keep_it(env, small_settings):

@@ -68,3 +68,28 @@ def test_device_names_and_batches_on_a_device(tmp_path):
     moved = to_device((image, target, 3), torch.device("cpu"))
     assert isinstance(moved, tuple) and moved[2] == 3 and set(moved[1]) == set(target)
     assert torch.equal(moved[0], image) and all(torch.equal(moved[1][k], target[k]) for k in target)
+
+
+def test_cpu_autocast_warns_where_bfloat16_is_emulated(tmp_path, monkeypatch):
+    """--autocast on a CPU without native bfloat16 (AVX512-BF16 / AMX) runs, with a warning that
+    says it is slower than float32; with native bfloat16, or without autocast, no warning."""
+    import warnings
+
+    import workers.training.loop as loop
+
+    def run(name, autocast):
+        torch.manual_seed(0)
+        net = SegNet(SegNetConfig(categories=("a", "b"), width=16))
+        params = TrainParams(steps=1, batch=2, warmup=0, workers=0, device="cpu", autocast=autocast)
+        train(net, partial(_loss, weights=SegNetLossWeights()), [_one_scene()] * 2, params,
+              tmp_path / f"{name}.safetensors", {}, progress=False)
+
+    assert isinstance(loop.cpu_has_native_bf16(), bool)  # this machine's answer, whatever it is
+    monkeypatch.setattr(loop, "cpu_has_native_bf16", lambda: False)
+    with pytest.warns(UserWarning, match="emulated"):
+        run("emulated", True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        run("fp32", False)
+        monkeypatch.setattr(loop, "cpu_has_native_bf16", lambda: True)
+        run("native", True)

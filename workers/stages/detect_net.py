@@ -27,6 +27,7 @@ than any in training), still gives the category.
 """
 from __future__ import annotations
 
+import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from pathlib import Path
@@ -101,7 +102,7 @@ class NetDetector:
         # several objects wanted: False skips GrabCut, MaskNet's masks alone (measured: docs/BENCHMARKS.md)
         self.several_grabcut = several_grabcut or refiner is None
         self.refine_threads = max(1, int(refine_threads))  # several objects' refinements at once
-        self._pool = None  # their threads, started by the first photo with several objects
+        self._pool, self._pool_pid = None, 0  # their threads, started by the first photo with several objects
         self.refine_params = SeededGrabCut()
         self.hint_params = SeededGrabCut(enlarge=0.0, slack=0.0, iters=3)  # outside the client's box is background
         self.categories = list(self.config.categories)
@@ -192,8 +193,8 @@ class NetDetector:
         guided filter release the GIL); None for one object or one thread."""
         if n < 2 or self.refine_threads < 2:
             return None
-        if self._pool is None:
-            self._pool = ThreadPoolExecutor(self.refine_threads, thread_name_prefix="refine")
+        if self._pool is None or self._pool_pid != os.getpid():  # a forked child has none of the parent's threads
+            self._pool, self._pool_pid = ThreadPoolExecutor(self.refine_threads, thread_name_prefix="refine"), os.getpid()
         return self._pool
 
     def _map(self, fn, items: list) -> list:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import time
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -34,6 +35,15 @@ class TrainParams:
     threads: int = 2  # torch threads of the training process
     device: str = "cpu"  # "cpu", "cuda" or "auto" (a GPU when torch sees one)
     autocast: bool | None = None  # bfloat16 autocast of the forward pass and losses; None: on a GPU only
+
+
+def cpu_has_native_bf16() -> bool:
+    """Whether this CPU computes bfloat16 convolutions natively (AVX512-BF16 or AMX, as oneDNN
+    reports): only then does --autocast on pay on the CPU (measured: docs/BENCHMARKS.md)."""
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
 
 
 def to_device(batch, dev: torch.device):
@@ -140,6 +150,9 @@ def train(model: torch.nn.Module, loss_fn, dataset, params: TrainParams, out: Pa
     from the CPU, so a checkpoint trained on a GPU loads anywhere."""
     dev = resolve_device(params.device)
     use_autocast = dev.type == "cuda" if params.autocast is None else bool(params.autocast)
+    if use_autocast and dev.type == "cpu" and not cpu_has_native_bf16():
+        warnings.warn("bfloat16 autocast on a CPU without AVX512-BF16 or AMX is emulated: measured 2.7x slower "
+                      "than float32 (SegNet at 512 x 384: 17.9 against 6.6 s a step); --autocast off", stacklevel=2)
     model.to(dev)
     if init is not None:
         meta = {**meta, "init": init}
