@@ -575,7 +575,7 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--autocast", default="auto", choices=["auto", "on", "off"],
                         help="bfloat16 autocast of the forward pass and losses (auto: on a GPU only; 'on' also pays on a "
                              "CPU with AVX512-BF16 or AMX: the large SegNet's step 2x faster there, PoseNet's not; on a CPU without "
-                             "them it is emulated, 2.7x slower, and warns: cadpose bench train-step)")
+                             "them it is emulated, about 3x slower, and warns: cadpose bench train-step)")
         sp.add_argument("--no-resume", action="store_true", help="start over even if a resume checkpoint exists")
     t.set_defaults(func=cmd_train)
 

@@ -209,24 +209,18 @@ class NetDetector:
         there is a MaskNet)."""
         if not out:
             return out
-        masks = [i.mask for i in out]
-        grab = None
-        union = self.union and grabcut
+        seeds = [i.mask for i in out]
         grabcut = self.refine_grabcut and (grabcut or self.refiner is None)
-        if grabcut and (union or self.refiner is None):  # seeded by SegNet's masks: start now
-            pool = self._threads(len(masks))
-            grab = ([_Done(refine_mask(rgb, m, self.refine_params)) for m in masks] if pool is None
-                    else [pool.submit(refine_mask, rgb, m, self.refine_params) for m in masks])
-        if self.refiner is not None:
-            net = self.refiner.refine_many(rgb, masks)
-            if union:
-                masks = [g.result() | n for g, n in zip(grab, net)]
-            elif grabcut:  # net+grabcut: GrabCut seeded by MaskNet's mask
-                masks = self._map(lambda m: refine_mask(rgb, m, self.refine_params), net)
-            else:
-                masks = net
-        elif grab is not None:
-            masks = [g.result() for g in grab]
+        union = self.union and grabcut
+        from_seeds = grabcut and (union or self.refiner is None)  # GrabCut started from SegNet's masks
+        pool = self._threads(len(seeds))
+        pending = [pool.submit(refine_mask, rgb, m, self.refine_params) for m in seeds] if from_seeds and pool else None
+        masks = seeds if self.refiner is None else self.refiner.refine_many(rgb, seeds)  # meanwhile, on this thread
+        if from_seeds:
+            grabbed = [f.result() for f in pending] if pending else [refine_mask(rgb, m, self.refine_params) for m in seeds]
+            masks = [g | n for g, n in zip(grabbed, masks)] if union else grabbed
+        elif grabcut:  # net+grabcut: GrabCut seeded by MaskNet's masks
+            masks = self._map(lambda m: refine_mask(rgb, m, self.refine_params), masks)
         if self.edge_snap is not None:
             masks = self._map(lambda m: snap_to_edges(rgb, m, self.edge_snap), masks)
         return [_remasked(i, m) for i, m in zip(out, masks)]
@@ -258,16 +252,6 @@ class NetDetector:
             box[int(np.ceil(y0)):int(np.floor(y1)) + 1, int(np.ceil(x0)):int(np.floor(x1)) + 1] = True
             return [Instance(bbox=(x0, y0, x1, y1), mask=box, score=0.0)]
         return [best]
-
-
-class _Done:
-    """A result already computed, read like a Future's."""
-
-    def __init__(self, value):
-        self.value = value
-
-    def result(self):
-        return self.value
 
 
 def _remasked(inst: Instance, mask: np.ndarray, box=None) -> Instance:

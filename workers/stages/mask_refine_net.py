@@ -88,21 +88,10 @@ class NetMaskRefiner:
         self.threshold = threshold
         self.version = f"{self.config.version}-{weights.stem}"
 
-    def probability(self, rgb: np.ndarray, coarse: np.ndarray) -> np.ndarray | None:
-        """(H, W) float32 object probability from rgb (H, W, 3) uint8 and coarse (H, W) bool; None
-        for an empty coarse mask."""
-        bb = mask_bbox(coarse)
-        if bb is None:
-            return None
-        window = crop_window(bb, self.config.context)
-        x = torch.from_numpy(crop_input(rgb, coarse, window, self.config.size))[None].to(self.device)
-        with torch.inference_mode():
-            p = torch.sigmoid(self.model(x))[0, 0].float().cpu().numpy()
-        return paste_crop(p, window, rgb.shape[:2])
-
     def probabilities(self, rgb: np.ndarray, coarse: list[np.ndarray]) -> list[np.ndarray | None]:
-        """probability() of each coarse mask, the crops in one batch (one pass of the network
-        instead of one per object)."""
+        """(H, W) float32 object probability of each coarse (H, W) bool mask in rgb (H, W, 3) uint8,
+        None for an empty one; the crops in one batch (one pass of the network for all the
+        objects of a photo)."""
         windows = [None if (bb := mask_bbox(c)) is None else crop_window(bb, self.config.context) for c in coarse]
         crops = [crop_input(rgb, c, w, self.config.size) for c, w in zip(coarse, windows) if w is not None]
         if not crops:
@@ -120,7 +109,7 @@ class NetMaskRefiner:
 
     def refine(self, rgb: np.ndarray, coarse: np.ndarray) -> np.ndarray:
         """The re-segmented (H, W) bool mask; the coarse mask itself when nothing is left."""
-        return self._mask(self.probability(rgb, coarse), coarse)
+        return self.refine_many(rgb, [coarse])[0]
 
     def refine_many(self, rgb: np.ndarray, coarse: list[np.ndarray]) -> list[np.ndarray]:
         """refine() of each coarse mask, the network run once on all of their crops."""

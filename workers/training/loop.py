@@ -151,8 +151,8 @@ def train(model: torch.nn.Module, loss_fn, dataset, params: TrainParams, out: Pa
     dev = resolve_device(params.device)
     use_autocast = dev.type == "cuda" if params.autocast is None else bool(params.autocast)
     if use_autocast and dev.type == "cpu" and not cpu_has_native_bf16():
-        warnings.warn("bfloat16 autocast on a CPU without AVX512-BF16 or AMX is emulated: measured 2.7x slower "
-                      "than float32 (SegNet at 512 x 384: 17.9 against 6.6 s a step); --autocast off", stacklevel=2)
+        warnings.warn("bfloat16 autocast on a CPU without AVX512-BF16 or AMX is emulated: measured about 3x slower "
+                      "than float32 (SegNet at 512 x 384, batch 16: 17.9 against 6.1 s a step); --autocast off", stacklevel=2)
     model.to(dev)
     if init is not None:
         meta = {**meta, "init": init}
