@@ -245,8 +245,14 @@ def cmd_bench(args) -> int:
         from workers.bench.mask_eval import evaluate_masks
 
         s = _settings()
+        segnet = None
+        if args.several:  # the several-object path's unrefined masks (its network and decoding)
+            from workers.stages.detect import make_detector
+
+            segnet = make_detector(s.model_copy(update={"detector": "net", "detector_refine": False,
+                                                         "mask_edge_snap": False}))
         print(evaluate_masks(Path(args.set), args.weights or s.mask_refiner_weights, limit=args.limit,
-                             detector_weights=s.detector_weights))
+                             detector_weights=s.detector_weights, segnet=segnet, several=args.several))
     elif args.action == "identity":
         from workers.bench.identity_eval import evaluate_identity, identity_table
 
@@ -398,6 +404,8 @@ def cmd_train(args) -> int:
         from workers.training.train_mask_refiner import RefinerData
 
         data = RefinerData(**parse_overrides(args.data, RefinerData))
+        if args.rendered_multi and not args.rendered_scenes:
+            raise SystemExit("--rendered-multi adds to the single-object bank: it needs --rendered-scenes")
         if args.rendered_scenes:
             from dataclasses import replace
 
@@ -407,6 +415,15 @@ def cmd_train(args) -> int:
             bank = build_rendered_bank(_catalog(), s.data_dir / "train" / "rendered-scenes", args.rendered_scenes,
                                        NetDetector(s.detector_weights or default_weights(), device=s.device))
             data = replace(data, rendered_dir=str(bank), rendered_p=data.rendered_p or 0.5)
+            if args.rendered_multi:
+                from workers.stages.detect import make_detector
+
+                # SegNet's masks as the several-object path gets them: its network and decoding, unrefined
+                several = make_detector(s.model_copy(update={"detector": "net", "detector_refine": False,
+                                                              "mask_edge_snap": False}))
+                multi = build_rendered_bank(_catalog(), s.data_dir / "train" / "rendered-multi", args.rendered_multi,
+                                            several, multi=True)
+                data = replace(data, rendered_multi_dir=str(multi))
         path = train_mask_refiner(_catalog(), out, s.data_dir / "train" / "sprites", params, sprite_params=sprites,
                                   data=data, net=MaskNetConfig(width=args.width, size=args.size),
                                   resume=not args.no_resume, init_weights=args.init)
@@ -556,6 +573,9 @@ def build_parser() -> argparse.ArgumentParser:
     tm.add_argument("--rendered-scenes", type=int, default=0, metavar="N",
                     help="also learn from N 3D-rendered scenes with SegNet's own masks (rendered once under "
                          "<data dir>/train/rendered-scenes; RefinerData.rendered_p of the samples, 0.5 unless set)")
+    tm.add_argument("--rendered-multi", type=int, default=0, metavar="N",
+                    help="... and from the objects of N rendered scenes of 2-3 overlapping objects with the "
+                         "several-object network's masks (under <data dir>/train/rendered-multi, shared with detector)")
     for sp, what in ((td, "SegNet weights file (same backbone)"), (tp, "PoseNet weights file (same backbone/variant)"),
                      (tm, "MaskNet weights file (same width/size)")):
         sp.add_argument("--init", help=f"continue from this {what} under a new schedule; use a new --seed so it "
@@ -659,6 +679,8 @@ def build_parser() -> argparse.ArgumentParser:
     bm.add_argument("--set", default="out/bench/default")
     bm.add_argument("--weights", help="MaskNet weights file (default: CADPOSE_MASK_REFINER_WEIGHTS, else the shipped)")
     bm.add_argument("--limit", type=int)
+    bm.add_argument("--several", action="store_true",
+                    help="the several-object path's masks (asked for 3), every matched object (multi-object sets)")
     bf = bsub.add_parser("features", help="compare local features for retrieval")
     bf.add_argument("--categories", default="chair,car")
     bf.add_argument("--n", type=int, default=40)

@@ -127,6 +127,32 @@ def test_train_detector_writes_weights_and_loss_curves(small_settings, tmp_path,
                   "--distill", str(out), "--out", str(tmp_path / "y.safetensors")])
 
 
+def test_train_mask_refiner_on_both_banks_and_bench_masks_of_several_objects(small_settings, tmp_path, use_data_dir,
+                                                                              capsys):
+    """MaskNet trained on the single- and the multi-object bank (the latter with the several-object
+    path's masks), then every refiner measured on a multi-object set's matched objects."""
+    from workers.nets.weights import load_checkpoint
+
+    use_data_dir(small_settings.data_dir)
+    out = tmp_path / "masknet.safetensors"
+    assert cli.main(["train", "mask-refiner", "--steps", "1", "--batch", "2", "--sprites-per-model", "2",
+                     "--loader-workers", "0", "--threads", "1", "--width", "8", "--size", "64",
+                     "--rendered-scenes", "2", "--rendered-multi", "2", "--out", str(out)]) == 0
+    data = load_checkpoint(out)[1]["data"]
+    assert Path(data["rendered_dir"]).name == "rendered-scenes" and Path(data["rendered_multi_dir"]).name == "rendered-multi"
+    assert list((Path(data["rendered_multi_dir"]) / "coarse").glob("*_*.png"))  # one mask per object found
+    with pytest.raises(SystemExit, match="needs --rendered-scenes"):
+        cli.main(["train", "mask-refiner", "--steps", "1", "--rendered-multi", "2", "--out", str(tmp_path / "x.safetensors")])
+    capsys.readouterr()
+    multi = tmp_path / "multi"
+    assert cli.main(["bench", "make-multi", "--n", "3", "--seed", "4", "--out", str(multi)]) == 0
+    assert cli.main(["bench", "masks", "--several", "--set", str(multi), "--weights", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "+several(" in printed and "| union + edges |" in printed
+    found = int(printed.split(" detections matched")[0].rsplit(", ", 1)[1])
+    assert found >= 3  # several objects of three photos
+
+
 def test_eval_pose_and_bench_pose_take_the_same_options():
     from app.cli import build_parser
 

@@ -34,10 +34,11 @@ def test_sigkilled_worker_job_completes_on_another_exactly_once(rds, small_setti
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         queue = JobQueue(rds)
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 180  # a loaded 2-core machine takes over a minute to import torch
         while not queue.live_workers():  # the worker has loaded its cache and joined the group
             assert time.monotonic() < deadline and worker.poll() is None
             time.sleep(0.1)
+        deadline = time.monotonic() + 60
         client = TestClient(create_app(small_settings.model_copy(update={"redis_url": REDIS_URL})))
         job_id = client.post("/v1/jobs", files={"image": ("c.jpg", photo, "image/jpeg")}).json()["job_id"]
         while queue.get(job_id).status.value != "running":

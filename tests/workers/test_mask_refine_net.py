@@ -192,6 +192,43 @@ def test_rendered_scenes_carry_segnets_masks_into_training_samples(small_setting
     assert stamp.read_text() == other.version != first
 
 
+def test_multi_object_banks_give_each_found_object_its_own_coarse_and_visible_mask(small_settings, tmp_path):
+    """A bank of 2-3 overlapping objects a scene (build_rendered_bank multi): one coarse mask per
+    object the several-object network found, its target that object's visible pixels alone; a
+    RenderedBank over a single- and a multi-object bank draws from both."""
+    from cad_store.catalog import Catalog
+    from workers.stages.detect_net import NetDetector, default_several_weights, default_weights
+    from workers.training.rendered_scenes import RenderedBank, build_rendered_bank
+    from workers.training.train_mask_refiner import MaskCropDataset, RefinerData
+
+    catalog = Catalog.from_settings(small_settings)
+    several = NetDetector(default_weights(), several_weights=default_several_weights())
+    root = build_rendered_bank(catalog, tmp_path / "multi", 4, several, progress=False, multi=True)
+    names = sorted(p.stem for p in (root / "coarse").glob("*.png"))
+    assert len(names) >= 4 and len({n.split("_")[0] for n in names}) >= 2  # several objects of several scenes
+    assert sorted(p.stem for p in (root / "coarse").glob("*.done")) == [f"{k:06d}" for k in range(4)]
+    bank = RenderedBank(root)
+    assert len(bank) == len(names)
+    by_scene = {}
+    for k, (_, name) in enumerate(bank.items):
+        rgb, coarse, exact = bank[k]
+        assert rgb.shape[:2] == coarse.shape == exact.shape
+        assert 0.3 < _iou(coarse, exact) < 1.0
+        by_scene.setdefault(name.split("_")[0], []).append(exact)
+    for masks in by_scene.values():  # each target is one object's pixels, none shared
+        assert sum(m.astype(int) for m in masks).max() == 1
+    # found objects are not detected again; both banks in one
+    build_rendered_bank(catalog, root, 4, several, progress=False, multi=True)
+    assert sorted(p.stem for p in (root / "coarse").glob("*.png")) == names
+    single = build_rendered_bank(catalog, tmp_path / "single", 3, NetDetector(default_weights()), progress=False)
+    both = RenderedBank([single, root])
+    assert len(both) == len(RenderedBank(single)) + len(bank)
+    net = MaskNetConfig(size=64, width=8)
+    data = RefinerData(rendered_p=1.0, rendered_dir=str(single), rendered_multi_dir=str(root), rendered_simulated_p=0.0)
+    x, y = MaskCropDataset([], [], (data, net), 0, 4)[1]
+    assert x.shape == (4, 64, 64) and 0 < float(y.mean()) < 1
+
+
 def test_refining_several_masks_in_one_batch_gives_each_mask_alone(small_settings):
     """NetMaskRefiner.refine_many (the detector's path for several objects): the shipped MaskNet on
     all crops in one batch gives the masks refine() gives one at a time; an empty coarse mask is

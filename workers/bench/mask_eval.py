@@ -6,6 +6,10 @@ GrabCut seeded by it, MaskNet, their union, and each of those with its outline s
 photo's edges (workers/stages/mask_edges.py). Printed: mask IoU against the true visible mask
 (median, mean, share >= 0.9) and each refiner's own time per object. Detection, recall and the
 rest of the pipeline are bench detect's and bench run's business.
+
+several (`--several`, for the multi-object sets): the coarse masks are the several-object path's
+(a detector without refinement, asked for 3 objects) and every detection matched to an object is
+measured, not the first alone.
 """
 from __future__ import annotations
 
@@ -17,7 +21,9 @@ import numpy as np
 
 
 def evaluate_masks(test_set_dir, refiner_weights=None, limit: int | None = None, progress: bool = True,
-                   detector_weights=None) -> str:
+                   detector_weights=None, segnet=None, several: bool = False) -> str:
+    """segnet: the detector whose unrefined masks are the refiners' start (default: SegNet
+    detector_weights or the shipped one alone); several: ask it for 3 objects, measure each match."""
     from tqdm import tqdm
 
     from workers.bench.detect_eval import gt_instances, match_detections
@@ -28,7 +34,7 @@ def evaluate_masks(test_set_dir, refiner_weights=None, limit: int | None = None,
     from workers.stages.mask_refine import SeededGrabCut, refine_mask
     from workers.stages.mask_refine_net import NetMaskRefiner
 
-    segnet = NetDetector(detector_weights or default_weights())
+    segnet = segnet or NetDetector(detector_weights or default_weights())
     net = NetMaskRefiner(refiner_weights)
     ious: dict[str, list[float]] = {}
     ms: dict[str, list[float]] = {}
@@ -42,22 +48,22 @@ def evaluate_masks(test_set_dir, refiner_weights=None, limit: int | None = None,
     records = [r for r in load_test_set(Path(test_set_dir))[:limit] if r["objects"]]
     for r in tqdm(records, desc="masks", unit="img", disable=not progress):
         rgb = cv2.cvtColor(cv2.imread(str(r["path"])), cv2.COLOR_BGR2RGB)
-        preds = segnet.detect(rgb)
+        preds = segnet.detect(rgb, max_objects=3 if several else 1)
         match = match_detections(preds, r["objects"])
-        if not match:
-            continue
-        g, k, _ = match[0]
-        truth, coarse = gt_instances(r) == g + 1, preds[k].mask
-        grabcut = timed("GrabCut", lambda: refine_mask(rgb, coarse, SeededGrabCut()))
-        masknet = timed("MaskNet", lambda: net.refine(rgb, coarse))
-        union = grabcut | masknet
-        masks = {"SegNet": coarse, "GrabCut": grabcut, "MaskNet": masknet, "union": union}
-        for name in ("GrabCut", "MaskNet", "union"):
-            masks[f"{name} + edges"] = timed("edges", lambda: snap_to_edges(rgb, masks[name]))
-        for name, m in masks.items():
-            ious.setdefault(name, []).append(mask_iou(m, truth))
+        instances = gt_instances(r)
+        for g, k, _ in match if several else match[:1]:
+            truth, coarse = instances == g + 1, preds[k].mask
+            grabcut = timed("GrabCut", lambda: refine_mask(rgb, coarse, SeededGrabCut()))
+            masknet = timed("MaskNet", lambda: net.refine(rgb, coarse))
+            union = grabcut | masknet
+            masks = {"SegNet": coarse, "GrabCut": grabcut, "MaskNet": masknet, "union": union}
+            for name in ("GrabCut", "MaskNet", "union"):
+                masks[f"{name} + edges"] = timed("edges", lambda: snap_to_edges(rgb, masks[name]))
+            for name, m in masks.items():
+                ious.setdefault(name, []).append(mask_iou(m, truth))
     n = len(ious.get("SegNet", []))
-    lines = [f"set: {test_set_dir}, MaskNet: {net.version}, {n} detections matched to their object", "",
+    lines = [f"set: {test_set_dir}, SegNet: {segnet.version}, MaskNet: {net.version}, {n} detections matched to "
+             "their object", "",
              "| mask | median IoU | mean IoU | IoU >= 0.9 |", "|---|---|---|---|"]
     for name, v in ious.items():
         v = np.asarray(v)

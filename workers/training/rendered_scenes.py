@@ -10,7 +10,8 @@ benchmark sets are seeds 0, 1, 2).
 Layout under out_dir: the test-set layout of make.py (images/, masks/, gt.jsonl, manifest.json;
 multi-object banks also instances/), plus, for MaskNet, ``coarse/000000.png`` (uint8 0/255):
 SegNet's mask of the object (the detection whose box overlaps the object's most, IoU >= 0.5,
-before any refinement) for scenes SegNet found it in. PoseNet (``RenderedObjects``) and SegNet
+before any refinement) for scenes SegNet found it in; in a multi-object bank one
+``coarse/000000_k.png`` per object found, k its index in the scene's record (instances/ == k + 1). PoseNet (``RenderedObjects``) and SegNet
 (``RenderedScenes``) read the scenes and their ground truth only.
 """
 from __future__ import annotations
@@ -42,15 +43,18 @@ def render_scenes(catalog, out_dir: Path, n: int, seed: int = BANK_SEED, progres
     return out_dir
 
 
-def build_rendered_bank(catalog, out_dir: Path, n: int, detector, seed: int = BANK_SEED, progress: bool = True) -> Path:
+def build_rendered_bank(catalog, out_dir: Path, n: int, detector, seed: int = BANK_SEED, progress: bool = True,
+                        multi: bool = False) -> Path:
     """Render n scenes (render_scenes) and write SegNet's coarse mask of each found object (kept
-    while the detector's version is the same). detector: a NetDetector without refinement."""
+    while the detector's version is the same). detector: a NetDetector without refinement.
+    multi: 2-3 overlapping objects a scene, each found one's mask kept (detected as a request
+    for 3 objects is, so by the several-object network where the detector has one)."""
     from tqdm import tqdm
 
     from workers.bench.detect_eval import match_detections
     from workers.bench.make import load_test_set
 
-    out_dir = render_scenes(catalog, out_dir, n, seed, progress)
+    out_dir = render_scenes(catalog, out_dir, n, seed, progress, multi=multi)
     coarse = out_dir / "coarse"
     stamp = coarse / "detector.txt"  # masks of another detector (SegNet retrained) are not this one's
     if stamp.is_file() and stamp.read_text() != detector.version:
@@ -58,35 +62,45 @@ def build_rendered_bank(catalog, out_dir: Path, n: int, detector, seed: int = BA
     coarse.mkdir(exist_ok=True)
     stamp.write_text(detector.version)
     for r in tqdm(load_test_set(out_dir), desc="SegNet masks", unit="img", disable=not progress):
-        path = coarse / Path(r["mask_path"]).name
-        if path.is_file() or not r["objects"]:
+        stem = Path(r["mask_path"]).stem
+        if not r["objects"] or (coarse / f"{stem}.png").is_file() or (coarse / f"{stem}.done").is_file():
             continue
         rgb = cv2.cvtColor(cv2.imread(str(r["path"])), cv2.COLOR_BGR2RGB)
         preds = detector.detect(rgb, max_objects=3)
         match = match_detections(preds, r["objects"])
-        if match:
-            cv2.imwrite(str(path), preds[match[0][1]].mask.astype(np.uint8) * 255)
+        if not multi:
+            if match:
+                cv2.imwrite(str(coarse / f"{stem}.png"), preds[match[0][1]].mask.astype(np.uint8) * 255)
+            continue
+        for g, k, _ in match:
+            cv2.imwrite(str(coarse / f"{stem}_{g}.png"), preds[k].mask.astype(np.uint8) * 255)
+        (coarse / f"{stem}.done").touch()  # a scene with nothing found is not detected again
     return out_dir
 
 
 class RenderedBank:
-    """The bank's scenes that have a coarse mask: sample k -> (rgb, coarse bool, exact bool)."""
+    """The banks' objects that have a coarse mask: sample k -> (rgb, coarse bool, exact bool).
+    roots: one bank or several (single- and multi-object ones, build_rendered_bank)."""
 
-    def __init__(self, root: Path):
-        root = Path(root)
-        self.items = sorted(p.name for p in (root / "coarse").glob("*.png"))
+    def __init__(self, roots):
+        roots = [Path(roots)] if isinstance(roots, (str, Path)) else [Path(r) for r in roots]
+        self.items = [(root, p.stem) for root in roots for p in sorted((root / "coarse").glob("*.png"))]
         if not self.items:
-            raise ValueError(f"{root} holds no rendered scenes with SegNet masks (cadpose train mask-refiner builds them)")
-        self.root = root
+            raise ValueError(f"{', '.join(map(str, roots))}: no rendered scenes with SegNet masks "
+                             "(cadpose train mask-refiner builds them)")
 
     def __len__(self) -> int:
         return len(self.items)
 
     def __getitem__(self, k: int):
-        name = self.items[k]
-        rgb = cv2.cvtColor(cv2.imread(str(self.root / "images" / name.replace(".png", ".jpg"))), cv2.COLOR_BGR2RGB)
-        exact = cv2.imread(str(self.root / "masks" / name), cv2.IMREAD_GRAYSCALE) > 127
-        coarse = cv2.imread(str(self.root / "coarse" / name), cv2.IMREAD_GRAYSCALE) > 127
+        root, name = self.items[k]
+        scene, _, obj = name.partition("_")  # 000123 (the scene's one object) or 000123_1 (its object 1)
+        rgb = cv2.cvtColor(cv2.imread(str(root / "images" / f"{scene}.jpg")), cv2.COLOR_BGR2RGB)
+        if obj:
+            exact = cv2.imread(str(root / "instances" / f"{scene}.png"), cv2.IMREAD_GRAYSCALE) == int(obj) + 1
+        else:
+            exact = cv2.imread(str(root / "masks" / f"{scene}.png"), cv2.IMREAD_GRAYSCALE) > 127
+        coarse = cv2.imread(str(root / "coarse" / f"{name}.png"), cv2.IMREAD_GRAYSCALE) > 127
         return rgb, coarse, exact
 
 

@@ -39,9 +39,12 @@ class RefinerData:
     close_p: float = 0.35
     open_p: float = 0.35
     # P(a sample is a 3D-rendered scene of workers/training/rendered_scenes.py, at full size, with
-    # SegNet's own mask as the coarse one) instead of a sprite scene; rendered_dir holds the bank
+    # SegNet's own mask as the coarse one) instead of a sprite scene; rendered_dir holds the bank,
+    # rendered_multi_dir a bank of 2-3 overlapping objects (their masks from the several-object
+    # network); a sample is any object of the two, drawn alike
     rendered_p: float = 0.0
     rendered_dir: str = ""
+    rendered_multi_dir: str = ""
     rendered_simulated_p: float = 0.25  # ... its coarse mask simulated from the exact one instead
 
 
@@ -54,7 +57,7 @@ class MaskCropDataset(SeededSpriteDataset):
         data, net = self.params
         if data.rendered_p > 0 and rng.random() < data.rendered_p:
             if self._rendered is None:
-                self._rendered = RenderedBank(Path(data.rendered_dir))
+                self._rendered = RenderedBank([d for d in (data.rendered_dir, data.rendered_multi_dir) if d])
             image, coarse, exact = self._rendered[int(rng.integers(len(self._rendered)))]
             if rng.random() < data.rendered_simulated_p:
                 coarse = simulate_coarse(exact, rng, close_p=data.close_p, open_p=data.open_p)
