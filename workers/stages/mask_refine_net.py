@@ -22,7 +22,7 @@ from workers.stages.detect_classical import DEFAULT_CONFIG, clean_mask
 
 
 def default_weights() -> Path:
-    return SHIPPED_DIR / "masknet-v2.safetensors"
+    return SHIPPED_DIR / "masknet-v3.safetensors"
 
 
 def crop_window(bbox, context: float) -> tuple[int, int, int]:
