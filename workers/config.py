@@ -51,7 +51,8 @@ class PipelineConfig:
     # fused scorer (workers/stages/rerank.py): conditional-logit weights of (refined IoU, silhouette
     # IoU, log(1 + inliers), s_AT, identity, ncc, colour, lab, hog, hist), fitted by `cadpose bench
     # fit-scorer` on the tuning sets (seeds 1 and 2), on the detector's default masks (MaskNet v2's
-    # and GrabCut's united, outlines snapped to the photo's edges)
+    # and GrabCut's united, outlines snapped to the photo's edges); a refit on MaskNet v3's masks
+    # scored worse end to end, so these stay (docs/BENCHMARKS.md, "MaskNet v3 on several-object scenes")
     fused_weights: tuple[float, ...] = (4.663, 0.666, 0.889, 2.974, 0.276, 0.891, 5.495, 8.642, 3.414, 2.073)
     confidence_calibration: tuple[float, ...] = (0.228, 3.511, -1.032, -0.555)  # sigmoid(a z + b log share + c + d log n_placed)
     rerank_top: int = 4  # candidates placed and compared by rendering (measured 1-5 and all)
