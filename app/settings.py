@@ -75,6 +75,10 @@ class Settings(BaseSettings):
         default=True, description="net, when a request wants several objects: GrabCut re-segments each object as "
                                   "CADPOSE_MASK_REFINER says; false: MaskNet's masks alone (faster, measured: "
                                   "docs/BENCHMARKS.md)")
+    detector_hint_masknet: bool = Field(
+        default=True, description="net, a client's bbox: MaskNet re-segments GrabCut's mask from the box, the two are "
+                                  "united and snapped to the photo's edges, inside the box (median mask IoU 0.921 -> "
+                                  "0.943 on the yardstick, 0.877 -> 0.896 on the multi set, ~+10 ms); false: GrabCut's alone")
     detector_cut_threshold: float = Field(
         default=0.9, description="net, when a request wants several objects and the SegNet weights have a contact "
                                  "head (SegNetConfig.boundary): an instance is cut where that head's probability is at "

@@ -62,6 +62,30 @@ def test_client_box_segments_inside_it(env):
     assert xs2.min() >= box[0] and xs2.max() <= box[2] and ys2.min() >= box[1] and ys2.max() <= box[3]
 
 
+def test_client_box_mask_refined_by_masknet_stays_inside_the_box_and_is_no_worse_than_grabcuts(env):
+    from workers.stages.mask_edges import EdgeSnap
+    from workers.stages.mask_refine_net import NetMaskRefiner
+
+    catalog, names, _ = env
+    refiner = NetMaskRefiner(None, device="cpu")
+    kw = dict(device="cpu", refiner=refiner, refine_grabcut=True, union=True, edge_snap=EdgeSnap())
+    refined, grabcut = NetDetector(default_weights(), **kw), NetDetector(default_weights(), hint_refiner=False, **kw)
+    assert refined.version.endswith("+hint-refined") and "hint-refined" not in grabcut.version
+    ious = {"refined": [], "grabcut": []}
+    for seed, (name, a, e, i, _) in enumerate(CASES):
+        scene = render_scene(catalog, names[name], a, e, i, seed=seed + 20)
+        ys, xs = np.nonzero(scene.mask)
+        box = (xs.min() - 6.0, ys.min() - 6.0, xs.max() + 6.0, ys.max() + 6.0)
+        for key, det in (("refined", refined), ("grabcut", grabcut)):
+            (inst,) = det.detect(scene.rgb, hint_bbox=box)
+            ys2, xs2 = np.nonzero(inst.mask)
+            assert xs2.min() >= box[0] and xs2.max() <= box[2] and ys2.min() >= box[1] and ys2.max() <= box[3]
+            ious[key].append(_iou(inst.mask, scene.mask))
+    # measured here: 0.955 / 0.923 / 0.782 / 0.948 against GrabCut's 0.935 / 0.928 / 0.755 / 0.858;
+    # on the yardstick median 0.921 -> 0.943 (docs/BENCHMARKS.md)
+    assert np.mean(ious["refined"]) > np.mean(ious["grabcut"]) and min(ious["refined"]) > 0.75, ious
+
+
 def test_flat_image_has_no_confident_object_and_bad_input_is_refused(env):
     det = env[2]
     flat = np.full((480, 640, 3), 128, np.uint8)

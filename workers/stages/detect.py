@@ -117,7 +117,8 @@ def make_detector(settings) -> Detector:
                            several_weights=(settings.detector_several_weights or default_several_weights())
                            if settings.detector_several else None,
                            refine_threads=settings.worker_threads or os.cpu_count() or 1,
-                           several_grabcut=settings.detector_several_grabcut)
+                           several_grabcut=settings.detector_several_grabcut,
+                           hint_refiner=settings.detector_hint_masknet)
     if kind == "maskrcnn":
         from workers.stages.detect_maskrcnn import MaskRCNNConfig, MaskRCNNDetector
 

@@ -79,7 +79,7 @@ class NetDetector:
                  hint_margin: float = 0.5, hint_grabcut: bool = True, refine_grabcut: bool = False, refiner=None,
                  union: bool = False, edge_snap: EdgeSnap | None = None, flip: bool = False,
                  runtime: str = "auto", several_weights: str | Path | None = None, refine_threads: int = 1,
-                 several_grabcut: bool = True):
+                 several_grabcut: bool = True, hint_refiner: bool = True):
         self.model, self.config, self.device = _segnet(weights, device, runtime)
         # a second network for requests that want several objects (measured: one trained on to part
         # neighbours finds more of them and loses one-object photos, so each request gets the better one)
@@ -93,6 +93,8 @@ class NetDetector:
         self.flip = flip  # SegNet's maps averaged with its mirror image's (measured: docs/BENCHMARKS.md)
         self.hint_margin = hint_margin
         self.hint_grabcut = hint_grabcut  # client box: GrabCut's mask inside it (measured tighter), SegNet's category
+        # ... which the refiner re-segments, united with it and snapped, inside the box (measured tighter still)
+        self.hint_refiner = hint_refiner and refiner is not None
         self.refine_grabcut = refine_grabcut  # no box: GrabCut seeded by each SegNet mask (tighter, +~25 ms each)
         self.refiner = refiner  # no box: a NetMaskRefiner re-segments each SegNet mask first (GrabCut's seed then)
         # ... or, with union and both: GrabCut and the refiner each re-segment SegNet's mask, and the
@@ -118,6 +120,8 @@ class NetDetector:
             self.version += "+flip"
         if self.several_model is not None:
             self.version += f"+several({Path(several_weights).stem})"
+        if self.hint_refiner:
+            self.version += "+hint-refined"
         if not self.several_grabcut and refine_grabcut:
             self.version += "+no-grabcut(several)"
         if params.vote_radius > 0:
@@ -170,10 +174,7 @@ class NetDetector:
             full[y0:y0 + mask.shape[0], x0:x0 + mask.shape[1]] = mask
             mask = full
         if clip_box is not None:
-            x0, y0, x1, y1 = clip_box
-            keep = np.zeros_like(mask)
-            keep[max(0, int(np.ceil(y0))):int(np.floor(y1)) + 1, max(0, int(np.ceil(x0))):int(np.floor(x1)) + 1] = True
-            mask = mask & keep
+            mask = _inside(mask, clip_box)
         bb = mask_bbox(mask)
         if bb is None:
             return None
@@ -187,6 +188,16 @@ class NetDetector:
         from the box alone, in `box` when given (the client's); SegNet's score and category are kept."""
         mask = refine_mask(rgb, inst.mask if seeded else None, params or self.refine_params, box=box)
         return _remasked(inst, mask, box)
+
+    def _hint_refined(self, rgb: np.ndarray, inst: Instance, box) -> Instance:
+        """GrabCut's mask from the client's box, re-segmented by the refiner from it, the two united
+        and snapped to the photo's edges, inside the box. An empty mask stays empty (nothing to start from)."""
+        if not inst.mask.any():
+            return inst
+        mask = inst.mask | self.refiner.refine(rgb, inst.mask)
+        if self.edge_snap is not None:
+            mask = snap_to_edges(rgb, mask, self.edge_snap)
+        return _remasked(inst, _inside(mask, box), box)
 
     def _threads(self, n: int) -> ThreadPoolExecutor | None:
         """The refinement threads when n objects' work can share them (OpenCV's GrabCut and
@@ -246,12 +257,21 @@ class NetDetector:
                 best, best_px = inst, int(inst.mask.sum())
         if self.hint_grabcut:  # from the client's box alone: SegNet's masks of crops are measured worse seeds
             keep = best or Instance((x0, y0, x1, y1), np.zeros((H, W), bool), 0.0)
-            return [self._refined(rgb, keep, (x0, y0, x1, y1), self.hint_params, seeded=False)]
+            inst = self._refined(rgb, keep, (x0, y0, x1, y1), self.hint_params, seeded=False)
+            return [self._hint_refined(rgb, inst, (x0, y0, x1, y1)) if self.hint_refiner else inst]
         if best is None:  # nothing segmented inside the client's box: keep the box itself
             box = np.zeros((H, W), bool)
             box[int(np.ceil(y0)):int(np.floor(y1)) + 1, int(np.ceil(x0)):int(np.floor(x1)) + 1] = True
             return [Instance(bbox=(x0, y0, x1, y1), mask=box, score=0.0)]
         return [best]
+
+
+def _inside(mask: np.ndarray, box) -> np.ndarray:
+    """mask outside the pixel-edge box [x0, y0, x1, y1] cleared (the client says that is background)."""
+    x0, y0, x1, y1 = box
+    keep = np.zeros_like(mask)
+    keep[max(0, int(np.ceil(y0))):int(np.floor(y1)) + 1, max(0, int(np.ceil(x0))):int(np.floor(x1)) + 1] = True
+    return mask & keep
 
 
 def _remasked(inst: Instance, mask: np.ndarray, box=None) -> Instance:
