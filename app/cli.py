@@ -18,6 +18,14 @@ def _settings():
     return get_settings()
 
 
+def _unrefined_detector(s):
+    """The detector as configured (one and several-object networks, their decoding) without any
+    mask refinement: the coarse masks MaskNet starts from."""
+    from workers.stages.detect import make_detector
+
+    return make_detector(s.model_copy(update={"detector": "net", "detector_refine": False, "mask_edge_snap": False}))
+
+
 def _catalog():
     from cad_store.catalog import Catalog
 
@@ -245,12 +253,7 @@ def cmd_bench(args) -> int:
         from workers.bench.mask_eval import evaluate_masks
 
         s = _settings()
-        segnet = None
-        if args.several:  # the several-object path's unrefined masks (its network and decoding)
-            from workers.stages.detect import make_detector
-
-            segnet = make_detector(s.model_copy(update={"detector": "net", "detector_refine": False,
-                                                         "mask_edge_snap": False}))
+        segnet = _unrefined_detector(s) if args.several else None  # the several-object path's coarse masks
         print(evaluate_masks(Path(args.set), args.weights or s.mask_refiner_weights, limit=args.limit,
                              detector_weights=s.detector_weights, segnet=segnet, several=args.several))
     elif args.action == "identity":
@@ -415,14 +418,9 @@ def cmd_train(args) -> int:
             bank = build_rendered_bank(_catalog(), s.data_dir / "train" / "rendered-scenes", args.rendered_scenes,
                                        NetDetector(s.detector_weights or default_weights(), device=s.device))
             data = replace(data, rendered_dir=str(bank), rendered_p=data.rendered_p or 0.5)
-            if args.rendered_multi:
-                from workers.stages.detect import make_detector
-
-                # SegNet's masks as the several-object path gets them: its network and decoding, unrefined
-                several = make_detector(s.model_copy(update={"detector": "net", "detector_refine": False,
-                                                              "mask_edge_snap": False}))
+            if args.rendered_multi:  # with the masks the several-object path starts from
                 multi = build_rendered_bank(_catalog(), s.data_dir / "train" / "rendered-multi", args.rendered_multi,
-                                            several, multi=True)
+                                            _unrefined_detector(s), multi=True)
                 data = replace(data, rendered_multi_dir=str(multi))
         path = train_mask_refiner(_catalog(), out, s.data_dir / "train" / "sprites", params, sprite_params=sprites,
                                   data=data, net=MaskNetConfig(width=args.width, size=args.size),

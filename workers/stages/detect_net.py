@@ -94,7 +94,7 @@ class NetDetector:
         self.hint_margin = hint_margin
         self.hint_grabcut = hint_grabcut  # client box: GrabCut's mask inside it (measured tighter), SegNet's category
         # ... which the refiner re-segments, united with it and snapped, inside the box (measured tighter still)
-        self.hint_refiner = hint_refiner and refiner is not None
+        self.hint_refiner = hint_refiner and refiner is not None and hint_grabcut
         self.refine_grabcut = refine_grabcut  # no box: GrabCut seeded by each SegNet mask (tighter, +~25 ms each)
         self.refiner = refiner  # no box: a NetMaskRefiner re-segments each SegNet mask first (GrabCut's seed then)
         # ... or, with union and both: GrabCut and the refiner each re-segment SegNet's mask, and the
@@ -260,9 +260,7 @@ class NetDetector:
             inst = self._refined(rgb, keep, (x0, y0, x1, y1), self.hint_params, seeded=False)
             return [self._hint_refined(rgb, inst, (x0, y0, x1, y1)) if self.hint_refiner else inst]
         if best is None:  # nothing segmented inside the client's box: keep the box itself
-            box = np.zeros((H, W), bool)
-            box[int(np.ceil(y0)):int(np.floor(y1)) + 1, int(np.ceil(x0)):int(np.floor(x1)) + 1] = True
-            return [Instance(bbox=(x0, y0, x1, y1), mask=box, score=0.0)]
+            return [Instance(bbox=(x0, y0, x1, y1), mask=_inside(np.ones((H, W), bool), (x0, y0, x1, y1)), score=0.0)]
         return [best]
 
 
