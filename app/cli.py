@@ -618,7 +618,7 @@ def build_parser() -> argparse.ArgumentParser:
                                       "where several objects are wanted)")
     bd.add_argument("--limit", type=int)
     bd.add_argument("--no-hint", action="store_true", help="skip the client-bbox pass")
-    bd.add_argument("--misses", action="store_true", help="also count why each missed object was missed")
+    bd.add_argument("--misses", action="store_true", help="also count why each missed object was missed, and the recall by the objects' visible share and box size")
     bi = bsub.add_parser("identity", help="identity cue alone: which model the masked crop's embedding names")
     bi.add_argument("--set", default="out/bench/default")
     bi.add_argument("--limit", type=int)

@@ -5,7 +5,8 @@ first), median mask IoU over GT objects (0 for a missed object) and over detecte
 accuracy of the matched detections (detectors that name one),
 false positives on the object-free images, detect() latency p50/p95 (ms, full image as given),
 and the hint_bbox path: median mask IoU when the GT bbox, enlarged by 5 % about its centre, is
-given as the hint. With misses=True, why each missed object was missed (workers.bench.detect_misses).
+given as the hint. With misses=True, why each missed object was missed, and the recall by the objects'
+visible share and size (workers.bench.detect_misses).
 """
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from workers.bench.detect_misses import count_misses, miss_kind
+from workers.bench.detect_misses import count_misses, miss_kind, recall_splits
 from workers.bench.make import load_test_set
 from workers.stages.detect import box_iou, mask_iou  # noqa: F401  (re-exported: tests and detect_fit use them from here)
 
@@ -63,7 +64,7 @@ def evaluate_detector(test_set_dir, detector=None, limit: int | None = None, max
     if max_objects is None:
         max_objects = max([len(r["objects"]) for r in records] + [1])
     tp = n_pred = n_gt = fp_empty = n_empty = cat_ok = cat_n = 0
-    ious, ious_det, hint_ious, lat, hint_lat, rows, kinds = [], [], [], [], [], [], []
+    ious, ious_det, hint_ious, lat, hint_lat, rows, kinds, seen = [], [], [], [], [], [], [], []
     detector.detect(np.zeros((240, 320, 3), np.uint8) + 128)  # warm-up (lazy init)
     for r in records:
         rgb = cv2.cvtColor(cv2.imread(str(r["path"])), cv2.COLOR_BGR2RGB)
@@ -81,6 +82,7 @@ def evaluate_detector(test_set_dir, detector=None, limit: int | None = None, max
         for g, o in enumerate(r["objects"]):
             n_gt += 1
             gt_mask = gt == g + 1
+            seen.append((o, float(r["width"] * r["height"]), g in matched))
             if g in matched:
                 k, biou = matched[g]
                 miou = mask_iou(preds[k].mask, gt_mask)
@@ -117,6 +119,7 @@ def evaluate_detector(test_set_dir, detector=None, limit: int | None = None, max
                    hint_latency_ms_p50=float(np.percentile(hint_lat, 50)) if hint_lat else 0.0)
     if misses:
         res["misses"] = count_misses(kinds)
+        res.update(recall_splits(seen))
     if verbose:
         print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in res.items()}, indent=1))
     if per_image:
