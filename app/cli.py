@@ -614,7 +614,7 @@ def build_parser() -> argparse.ArgumentParser:
     bd = bsub.add_parser("detect", help="detector alone: recall, precision, mask IoU, category, latency")
     bd.add_argument("--set", default="out/bench/default")
     bd.add_argument("--detector", default="net", choices=["net", "maskrcnn", "classical"])
-    bd.add_argument("--weights", help="weights file, measured alone (default for net: the shipped v6, and v14b "
+    bd.add_argument("--weights", help="weights file, measured alone (default for net: the shipped v6, and v15a "
                                       "where several objects are wanted)")
     bd.add_argument("--limit", type=int)
     bd.add_argument("--no-hint", action="store_true", help="skip the client-bbox pass")

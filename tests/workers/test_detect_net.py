@@ -211,7 +211,7 @@ def test_several_object_requests_run_the_several_network_and_one_object_requests
     both = NetDetector(default_weights(), device="cpu", params=params, several_weights=default_several_weights())
     first = NetDetector(default_weights(), device="cpu", params=params)
     second = NetDetector(default_several_weights(), device="cpu", params=params)
-    assert "+several(segnet-v14b)" in both.version and "+cuts(t0.9" in both.version
+    assert "+several(segnet-v15a)" in both.version and "+cuts(t0.9" in both.version
     assert "+several" not in first.version and "+cuts" not in first.version  # v6 has no contact head
     same = NetDetector(default_weights(), device="cpu", several_weights=default_weights())
     assert same.several_model is None  # the same file twice: one network
@@ -247,8 +247,8 @@ def test_a_several_network_with_other_categories_is_refused(tmp_path):
 def test_the_default_detector_parts_neighbours_with_the_several_network(env, small_settings):
     """The default settings (make_detector): on photos of 2-3 touching catalog objects (the
     multi-object yardstick's generator, seed 11, scenes 0-29), asked for several objects, the
-    several-object network (v14b, votes and cuts) finds more of the true objects than the same
-    detector with CADPOSE_DETECTOR_SEVERAL off (v6 with votes). Measured: 50 -> 57 of 75 (v9x: 53)."""
+    several-object network (v15a, votes and cuts) finds more of the true objects than the same
+    detector with CADPOSE_DETECTOR_SEVERAL off (v6 with votes). Measured: 50 -> 57 of 75 with v14b (v9x: 53)."""
     import cv2
 
     from workers.bench.detect_eval import match_detections
@@ -260,7 +260,7 @@ def test_the_default_detector_parts_neighbours_with_the_several_network(env, sma
     assert small_settings.detector_several and small_settings.detector_several_weights is None
     det = make_detector(small_settings)
     v6 = make_detector(small_settings.model_copy(update={"detector_several": False}))
-    assert "+several(segnet-v14b)" in det.version and "+several" not in v6.version
+    assert "+several(segnet-v15a)" in det.version and "+several" not in v6.version
     models = sample_models(catalog)
     old = new = n_gt = 0
     for index in range(30):
@@ -295,15 +295,15 @@ def test_several_objects_refined_on_threads_get_the_masks_one_thread_gives(env, 
     one = make_detector(small_settings.model_copy(update={"worker_threads": 1}))
     two = make_detector(small_settings.model_copy(update={"worker_threads": 2}))
     assert (one.refine_threads, two.refine_threads) == (1, 2) and two.union and two.edge_snap is not None
-    objects = 0
+    busy_photos = 0
     for rgb, _ in _multi_photos(catalog, 6):
         a, b = one.detect(rgb, max_objects=3), two.detect(rgb, max_objects=3)
         assert [(i.bbox, i.score, i.category, i.mask.tobytes()) for i in a] == \
             [(i.bbox, i.score, i.category, i.mask.tobytes()) for i in b]
-        objects += len(a)
         if len(a) >= 2:
+            busy_photos += 1
             busy, busy_masks = rgb, [i.mask.tobytes() for i in a]
-    assert objects >= 12 and two._pool is not None  # several objects a photo: the threads were used
+    assert busy_photos >= 3 and two._pool is not None  # several objects a photo: the threads were used
     parent = two._pool
     two._pool_pid = -1  # as in a forked child, which has none of the parent's threads: a pool of its own
     assert [i.mask.tobytes() for i in two.detect(busy, max_objects=3)] == busy_masks

@@ -1,15 +1,16 @@
 """The default detector: SegNet (workers/nets/segnet.py) from a safetensors weights file.
 
-The work image is resized to the network's long side (config.input_long_side: v6 384 px, v14b
-512; both sides multiples of 4) and padded to multiples of 32; instances are decoded at 1/4 resolution
+The work image is resized to the network's long side (config.input_long_side: v6 384 px, v15a
+640; both sides multiples of 4) and padded to multiples of 32; instances are decoded at 1/4 resolution
 (Panoptic-DeepLab grouping) and their masks upsampled to the work image (foreground probability
 bilinearly, so outlines are smooth). The decoding's parameters count cells of a 384 px input; a
 network that runs at another long side gets them scaled (DecodeParams.at_scale).
 
 A request that wants several objects can be detected by a second SegNet (``several_weights``,
-by default v14b: v9x, whose contact head cuts merged neighbours apart, fine-tuned at 512 px, where
-neighbours lie more cells apart); one-object requests and client boxes always use the first (v6),
-which is better alone (measured: docs/BENCHMARKS.md "Two networks", "SegNet v14a / v14b").
+by default v15a: v9x, whose contact head cuts merged neighbours apart, fine-tuned at 512 px (v14b)
+and then at 640 px, where neighbours lie more cells apart and small objects cover more of them);
+one-object requests and client boxes always use the first (v6), which is better alone (measured:
+docs/BENCHMARKS.md "Two networks", "SegNet v14a / v14b", "SegNet v15a").
 
 SegNet finds the objects and names their category; each mask is then re-segmented
 (CADPOSE_DETECTOR_REFINE, CADPOSE_MASK_REFINER), by default twice, both started from SegNet's own
@@ -62,7 +63,7 @@ def default_weights() -> Path:
 
 
 def default_several_weights() -> Path:
-    return SHIPPED_DIR / "segnet-v14b.safetensors"
+    return SHIPPED_DIR / "segnet-v15a.safetensors"
 
 
 def _segnet(weights: str | Path, device: str, runtime: str) -> tuple:
