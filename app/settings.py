@@ -17,7 +17,8 @@ def _default_data_dir() -> Path:
 
 
 class Settings(BaseSettings):
-    model_config = SettingsConfigDict(env_prefix="CADPOSE_", extra="ignore")
+    # An empty variable (`VAR=` in a compose file or a shell) means unset: the default, not a path "" or "."
+    model_config = SettingsConfigDict(env_prefix="CADPOSE_", extra="ignore", env_ignore_empty=True)
 
     data_dir: Path = Field(default_factory=_default_data_dir, description="Catalog, render cache, embedded Redis.")
     redis_url: str | None = Field(
@@ -70,7 +71,7 @@ class Settings(BaseSettings):
                                   "CADPOSE_DETECTOR_WEIGHTS' (each the better at its job, measured: docs/BENCHMARKS.md)")
     detector_several_weights: Path | None = Field(
         default=None, description="net, with CADPOSE_DETECTOR_SEVERAL: that network's weights file (default: the "
-                                  "shipped SegNet v14b: v9x, trained on to part neighbours, fine-tuned at 512 px)")
+                                  "shipped SegNet v15a: v9x, trained on to part neighbours, fine-tuned at 512 and then 640 px)")
     detector_several_grabcut: bool = Field(
         default=True, description="net, when a request wants several objects: GrabCut re-segments each object as "
                                   "CADPOSE_MASK_REFINER says; false: MaskNet's masks alone (faster, measured: "

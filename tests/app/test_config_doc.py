@@ -47,3 +47,17 @@ def test_the_doc_names_no_setting_that_is_gone():
              for n, f in Settings.model_fields.items()}
     stale = [v for v in _documented() if v.startswith("CADPOSE_") and v not in known]
     assert not stale, stale
+
+
+def test_an_empty_variable_is_the_same_as_unset(monkeypatch):
+    """`VAR=` (a compose file's blank entry) gives the default, not Path("") == "." (which a
+    worker would try to load as a weights file) nor an int parse error."""
+    monkeypatch.setenv("CADPOSE_DETECTOR_SEVERAL_WEIGHTS", "")
+    monkeypatch.setenv("CADPOSE_MIN_IMAGE_SIDE", "")
+    monkeypatch.setenv("CADPOSE_DETECTOR_SEVERAL", "")
+    s = Settings()
+    assert s.detector_several_weights is None
+    assert s.min_image_side == Settings.model_fields["min_image_side"].default
+    assert s.detector_several is True
+    monkeypatch.setenv("CADPOSE_MIN_IMAGE_SIDE", "300")  # a set one still counts
+    assert Settings().min_image_side == 300
