@@ -248,7 +248,8 @@ def test_the_default_detector_parts_neighbours_with_the_several_network(env, sma
     """The default settings (make_detector): on photos of 2-3 touching catalog objects (the
     multi-object yardstick's generator, seed 11, scenes 0-29), asked for several objects, the
     several-object network (v15a, votes and cuts) finds more of the true objects than the same
-    detector with CADPOSE_DETECTOR_SEVERAL off (v6 with votes). Measured: 50 -> 57 of 75 with v14b (v9x: 53)."""
+    detector with CADPOSE_DETECTOR_SEVERAL off (v6 with votes). Measured: 50 -> 53 of 75 with v15a
+    (v14b: 57, v9x: 53; on the three 759-object multi sets v15a finds 624 and v14b 615, docs/BENCHMARKS.md)."""
     import cv2
 
     from workers.bench.detect_eval import match_detections
