@@ -248,7 +248,7 @@ def cmd_bench(args) -> int:
         s = s.model_copy(update={"detector": args.detector, "detector_weights": args.weights or s.detector_weights,
                                  "detector_several": s.detector_several and not args.weights})
         evaluate_detector(Path(args.set), make_detector(s), limit=args.limit, hint=not args.no_hint,
-                          misses=args.misses)
+                          misses=args.misses, max_objects=args.max_objects)
     elif args.action == "masks":
         from workers.bench.mask_eval import evaluate_masks
 
@@ -617,6 +617,9 @@ def build_parser() -> argparse.ArgumentParser:
     bd.add_argument("--weights", help="weights file, measured alone (default for net: the shipped v6, and v15a "
                                       "where several objects are wanted)")
     bd.add_argument("--limit", type=int)
+    bd.add_argument("--max-objects", type=_at_least_one, metavar="N",
+                    help="objects asked for per photo (default: the most a photo of the set holds, 3 for make-multi's "
+                         "sets, 1 for make's; 3 on a one-object set counts the false extras a several-object request gets)")
     bd.add_argument("--no-hint", action="store_true", help="skip the client-bbox pass")
     bd.add_argument("--misses", action="store_true", help="also count why each missed object was missed, and the recall by the objects' visible share and box size")
     bi = bsub.add_parser("identity", help="identity cue alone: which model the masked crop's embedding names")

@@ -160,3 +160,23 @@ def test_eval_pose_and_bench_pose_take_the_same_options():
     for argv in (["eval-pose"], ["bench", "pose"]):
         a = p.parse_args(argv + ["--mirror", "--weights", "a.safetensors", "b.safetensors", "--limit", "5"])
         assert (a.action, a.mirror, a.weights, a.limit) == ("pose", True, ["a.safetensors", "b.safetensors"], 5)
+
+
+def test_bench_detect_asks_for_the_objects_it_is_told(small_settings, tmp_path, use_data_dir, capsys):
+    """A multi-object set is detected for as many objects as its photos hold unless
+    --max-objects says otherwise; a one-object set asked for 3 is how a several-object request's
+    false extras are counted (docs/BENCHMARKS.md, "SegNet v15b")."""
+    use_data_dir(small_settings.data_dir)
+    multi = tmp_path / "multi"
+    assert cli.main(["bench", "make-multi", "--n", "3", "--seed", "4", "--out", str(multi)]) == 0
+    capsys.readouterr()
+    reports = {}
+    for k in (None, 1):
+        argv = ["bench", "detect", "--set", str(multi), "--no-hint"] + (["--max-objects", str(k)] if k else [])
+        assert cli.main(argv) == 0
+        out = capsys.readouterr().out
+        reports[k] = json.loads(out[out.index("{"):out.rindex("}") + 1])
+    assert reports[None]["max_objects"] >= 2 and reports[1]["max_objects"] == 1  # these 3 photos hold 2 objects at most
+    assert reports[1]["predictions"] <= reports[1]["images"] < reports[None]["predictions"]
+    with pytest.raises(SystemExit):
+        cli.main(["bench", "detect", "--set", str(multi), "--max-objects", "0"])
