@@ -618,7 +618,7 @@ def build_parser() -> argparse.ArgumentParser:
                                       "where several objects are wanted)")
     bd.add_argument("--limit", type=int)
     bd.add_argument("--max-objects", type=_at_least_one, metavar="N",
-                    help="objects asked for per photo (default: the most a photo of the set holds, 3 for make-multi's "
+                    help="objects asked for per photo (default: the most a photo of the set holds, usually 3 for make-multi's "
                          "sets, 1 for make's; 3 on a one-object set counts the false extras a several-object request gets)")
     bd.add_argument("--no-hint", action="store_true", help="skip the client-bbox pass")
     bd.add_argument("--misses", action="store_true", help="also count why each missed object was missed, and the recall by the objects' visible share and box size")
