@@ -343,6 +343,19 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def _max_objects(text: str) -> int:
+    """--max-objects of estimate and the benchmarks, within the bounds the API allows
+    (EstimateOptions.max_objects), so a bad count is a usage error, not a traceback mid-run."""
+    from pydantic import ValidationError
+
+    from app.schemas import EstimateOptions
+
+    try:
+        return EstimateOptions.model_validate({"max_objects": int(text)}).max_objects
+    except ValidationError as err:
+        raise argparse.ArgumentTypeError(f"{text}: {err.errors()[0]['msg']}") from None
+
+
 # -- training ------------------------------------------------------------------------------------
 def _at_least_one(text: str) -> int:
     k = int(text)
@@ -502,7 +515,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--intrinsics", help="fx,fy,cx,cy in pixels of the upright original image")
     e.add_argument("--category")
     e.add_argument("--bbox", help="x0,y0,x1,y1 if the object is already detected")
-    e.add_argument("--max-objects", type=int, default=1)
+    e.add_argument("--max-objects", type=_max_objects, default=1)
     e.add_argument("--scorer", default=None, choices=SCORERS,
                    help="retrieval ranking (default: the service's, EstimateOptions.scorer)")
     e.add_argument("--overlay", help="write the photo with the model drawn over it (PNG)")
@@ -617,7 +630,7 @@ def build_parser() -> argparse.ArgumentParser:
     bd.add_argument("--weights", help="weights file, measured alone (default for net: the shipped v6, and v15a "
                                       "where several objects are wanted)")
     bd.add_argument("--limit", type=int)
-    bd.add_argument("--max-objects", type=_at_least_one, metavar="N",
+    bd.add_argument("--max-objects", type=_max_objects, metavar="N",
                     help="objects asked for per photo (default: the most a photo of the set holds, usually 3 for make-multi's "
                          "sets, 1 for make's; 3 on a one-object set counts the false extras a several-object request gets)")
     bd.add_argument("--no-hint", action="store_true", help="skip the client-bbox pass")
@@ -634,7 +647,7 @@ def build_parser() -> argparse.ArgumentParser:
     bm = bsub.add_parser("multi", help="end to end on photos with several objects: found, model, pose per object")
     bm.add_argument("--set", default="out/bench/multi")
     bm.add_argument("--limit", type=int)
-    bm.add_argument("--max-objects", type=int, default=3)
+    bm.add_argument("--max-objects", type=_max_objects, default=3)
     bm.add_argument("--config", nargs="*", default=[], metavar="FIELD=JSON", help="PipelineConfig overrides (workers/config.py)")
     _pose_bench_args(bsub.add_parser("pose", help="rotation network alone (GT boxes): Acc30 / MedErr per category"))
     bsub.add_parser("gpu", help="rotation network on CUDA: training img/s, latency at batch 1 and 64 (bfloat16, as training on a GPU)")

@@ -180,3 +180,16 @@ def test_bench_detect_asks_for_the_objects_it_is_told(small_settings, tmp_path, 
     assert reports[1]["predictions"] <= reports[1]["images"] < reports[None]["predictions"]
     with pytest.raises(SystemExit):
         cli.main(["bench", "detect", "--set", str(multi), "--max-objects", "0"])
+
+
+def test_max_objects_is_bounded_as_the_api_bounds_it(capsys):
+    """estimate, bench detect and bench multi take --max-objects within EstimateOptions' 1..10:
+    0 or 11 is a usage error (argparse's exit 2), not a pydantic traceback after the models load."""
+    p = cli.build_parser()
+    for argv in (["estimate", "photo.jpg"], ["bench", "detect"], ["bench", "multi"]):
+        assert p.parse_args(argv + ["--max-objects", "10"]).max_objects == 10
+        for bad in ("0", "11", "two"):
+            with pytest.raises(SystemExit) as exit_:
+                p.parse_args(argv + ["--max-objects", bad])
+            assert exit_.value.code == 2
+    assert "greater than or equal to 1" in capsys.readouterr().err
