@@ -437,7 +437,7 @@ def cmd_train(args) -> int:
                 data = replace(data, rendered_multi_dir=str(multi))
         path = train_mask_refiner(_catalog(), out, s.data_dir / "train" / "sprites", params, sprite_params=sprites,
                                   data=data, net=MaskNetConfig(width=args.width, size=args.size),
-                                  resume=not args.no_resume, init_weights=args.init)
+                                  resume=not args.no_resume, init_weights=args.init, widen_from=args.widen_from)
     else:
         from workers.nets.posenet import PoseNetConfig
         from workers.training.pose_crops import PoseCropParams
@@ -587,6 +587,9 @@ def build_parser() -> argparse.ArgumentParser:
     tm.add_argument("--rendered-multi", type=int, default=0, metavar="N",
                     help="... and from the objects of N rendered scenes of 2-3 overlapping objects with the "
                          "several-object network's masks (under <data dir>/train/rendered-multi, shared with detector)")
+    tm.add_argument("--widen-from", metavar="WEIGHTS",
+                    help="start from this narrower MaskNet weights file widened to --width, its outputs unchanged "
+                         "(the new channels start at zero effect); instead of --init")
     for sp, what in ((td, "SegNet weights file (same backbone)"), (tp, "PoseNet weights file (same backbone/variant)"),
                      (tm, "MaskNet weights file (same width/size)")):
         sp.add_argument("--init", help=f"continue from this {what} under a new schedule; use a new --seed so it "

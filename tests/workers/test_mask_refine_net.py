@@ -102,6 +102,17 @@ def test_training_samples_then_weights_load_through_the_refiner(small_settings, 
                                progress=False)
     init = load_checkpoint(again)[1]["init"]
     assert init["file"] == "m.safetensors" and init["steps_done"] == 2 and init["seed"] == 0
+    # ... and so does a widened one (--widen-from), which trains at its own width
+    wide = train_mask_refiner(Catalog.from_settings(small_settings), tmp_path / "m3.safetensors",
+                              small_settings.data_dir / "sprites", TrainParams(steps=1, batch=2, workers=0, warmup=1, seed=2),
+                              sprite_params=SpriteParams(per_model=4, size=96), net=MaskNetConfig(size=64, width=12),
+                              widen_from=str(out), progress=False)
+    sd, meta = load_checkpoint(wide)
+    assert meta["init"]["widened_from"] == 8 and meta["config"]["width"] == 12 and sd["stem.0.0.weight"].shape[0] == 12
+    with pytest.raises(ValueError, match="not both"):
+        train_mask_refiner(Catalog.from_settings(small_settings), tmp_path / "m4.safetensors",
+                           small_settings.data_dir / "sprites", TrainParams(steps=1, batch=2, workers=0),
+                           net=MaskNetConfig(size=64, width=12), widen_from=str(out), init_weights=str(out), progress=False)
 
     refiner = NetMaskRefiner(out)
     assert refiner.config == net and refiner.version.startswith("masknet-1")

@@ -84,10 +84,18 @@ def _loss(model, batch):
 def train_mask_refiner(catalog, out: Path, sprite_dir: Path, params: TrainParams = TrainParams(),
                        data: RefinerData = RefinerData(), sprite_params: SpriteParams = SpriteParams(),
                        net: MaskNetConfig = MaskNetConfig(), resume: bool = True, init_weights: str | None = None,
-                       progress: bool = True) -> Path:
+                       progress: bool = True, widen_from: str | None = None) -> Path:
+    """widen_from: a narrower MaskNet checkpoint to start from, widened to net.width with its
+    outputs unchanged (workers/nets/masknet_widen.py); exclusive with init_weights."""
+    if widen_from and init_weights:
+        raise ValueError("give widen_from or init_weights, not both: the widened checkpoint is the start")
     sprites, categories = sprite_run(catalog, sprite_dir, sprite_params, params, progress)
     model = MaskNet(net)
     init = warm_start(model, init_weights, "masknet", net) if init_weights else None
+    if widen_from:
+        from workers.nets.masknet_widen import widen_start
+
+        init = widen_start(model, widen_from, params.seed)
     ds = MaskCropDataset(sprites, categories, (data, net), params.seed, params.steps * params.batch)
     meta = {"kind": "masknet", "config": net.to_dict(), "data": asdict(data), "sprites": asdict(sprite_params),
             "catalog_models": len(sprites)}
