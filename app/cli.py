@@ -420,6 +420,8 @@ def cmd_train(args) -> int:
         from workers.training.train_mask_refiner import RefinerData
 
         data = RefinerData(**parse_overrides(args.data, RefinerData))
+        if args.widen_from and args.init:  # before the banks, which may take many minutes
+            raise SystemExit("--widen-from is the run's start: give it or --init, not both")
         if args.rendered_multi and not args.rendered_scenes:
             raise SystemExit("--rendered-multi adds to the single-object bank: it needs --rendered-scenes")
         if args.rendered_scenes:

@@ -143,6 +143,9 @@ def test_train_mask_refiner_on_both_banks_and_bench_masks_of_several_objects(sma
     assert list((Path(data["rendered_multi_dir"]) / "coarse").glob("*_*.png"))  # one mask per object found
     with pytest.raises(SystemExit, match="needs --rendered-scenes"):
         cli.main(["train", "mask-refiner", "--steps", "1", "--rendered-multi", "2", "--out", str(tmp_path / "x.safetensors")])
+    with pytest.raises(SystemExit, match="not both"):  # refused before any bank is built
+        cli.main(["train", "mask-refiner", "--steps", "1", "--widen-from", str(out), "--init", str(out), "--width", "12",
+                  "--out", str(tmp_path / "x.safetensors")])
     capsys.readouterr()
     multi = tmp_path / "multi"
     assert cli.main(["bench", "make-multi", "--n", "3", "--seed", "4", "--out", str(multi)]) == 0

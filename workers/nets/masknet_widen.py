@@ -67,8 +67,9 @@ def widen(narrow: MaskNet, width: int, seed: int = 0) -> MaskNet:
     cfg: MaskNetConfig = narrow.config
     if width < cfg.width:
         raise ValueError(f"cannot widen a width-{cfg.width} MaskNet to {width}")
-    torch.manual_seed(seed)
-    wide = MaskNet(replace(cfg, width=width))
+    with torch.random.fork_rng():  # the caller's random stream is left as it was
+        torch.manual_seed(seed)
+        wide = MaskNet(replace(cfg, width=width))
     old = [cfg.width * m for m in MaskNet.MULT]
     new = [width * m for m in MaskNet.MULT]
     rgbm = _first(4)
@@ -90,6 +91,8 @@ def widen_start(model: MaskNet, narrow_weights: str, seed: int = 0) -> dict:
     """Load into `model` the MaskNet checkpoint narrow_weights widened to model's width (its crop
     size and context must be model's). Returns the checkpoint's record for the new one's meta
     ("init", as warm_start's, with the width it had)."""
+    from pathlib import Path
+
     from workers.nets.weights import load_checkpoint, load_network
 
     _, meta = load_checkpoint(narrow_weights, tensors=False)
@@ -97,5 +100,5 @@ def widen_start(model: MaskNet, narrow_weights: str, seed: int = 0) -> dict:
     if replace(cfg, width=model.config.width) != model.config:
         raise ValueError(f"{narrow_weights} differs from this MaskNet in more than its width: {cfg} vs {model.config}")
     model.load_state_dict(widen(narrow, model.config.width, seed).state_dict())
-    return {"file": str(narrow_weights).rsplit("/", 1)[-1], "steps_done": meta.get("steps_done"),
+    return {"file": Path(narrow_weights).name, "steps_done": meta.get("steps_done"),
             "seed": meta.get("train", {}).get("seed"), "init": meta.get("init"), "widened_from": cfg.width}
