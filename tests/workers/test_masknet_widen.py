@@ -6,8 +6,9 @@ import pytest
 import torch
 
 from workers.nets.masknet import MaskNet, MaskNetConfig, masknet_loss
-from workers.nets.masknet_widen import widen, widen_start
+from workers.nets.masknet_widen import widen
 from workers.nets.weights import SHIPPED_DIR, load_network, save_checkpoint
+from workers.training.train_mask_refiner import widen_start
 
 V3 = SHIPPED_DIR / "masknet-v3.safetensors"
 
@@ -88,7 +89,7 @@ def test_widen_start_loads_a_saved_narrow_checkpoint_and_refuses_other_configs(t
     x = _crops(2, 32)
     with torch.no_grad():
         assert torch.allclose(narrow(x), wide.eval()(x), atol=1e-4)
-    with pytest.raises(ValueError, match="more than its width"):
+    with pytest.raises(ValueError, match="differs in size"):
         widen_start(MaskNet(MaskNetConfig(size=64, width=16)), str(path))
     with pytest.raises(ValueError, match="cannot widen"):
         widen(narrow, 4)

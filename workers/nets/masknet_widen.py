@@ -86,19 +86,3 @@ def widen(narrow: MaskNet, width: int, seed: int = 0) -> MaskNet:
     _conv(narrow.fine[1], wide.fine[1], _first(1), _first(8))
     return wide.train(narrow.training)
 
-
-def widen_start(model: MaskNet, narrow_weights: str, seed: int = 0) -> dict:
-    """Load into `model` the MaskNet checkpoint narrow_weights widened to model's width (its crop
-    size and context must be model's). Returns the checkpoint's record for the new one's meta
-    ("init", as warm_start's, with the width it had)."""
-    from pathlib import Path
-
-    from workers.nets.weights import load_checkpoint, load_network
-
-    _, meta = load_checkpoint(narrow_weights, tensors=False)
-    narrow, cfg = load_network(narrow_weights, "masknet", MaskNetConfig, MaskNet, "cpu")
-    if replace(cfg, width=model.config.width) != model.config:
-        raise ValueError(f"{narrow_weights} differs from this MaskNet in more than its width: {cfg} vs {model.config}")
-    model.load_state_dict(widen(narrow, model.config.width, seed).state_dict())
-    return {"file": Path(narrow_weights).name, "steps_done": meta.get("steps_done"),
-            "seed": meta.get("train", {}).get("seed"), "init": meta.get("init"), "widened_from": cfg.width}

@@ -9,7 +9,7 @@ target is the exact mask in that crop (other objects in front of it are not part
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +17,7 @@ import torch
 
 from cad_store.views import mask_bbox
 from workers.nets.masknet import MaskNet, MaskNetConfig, masknet_loss
+from workers.nets.masknet_widen import widen
 from workers.stages.mask_refine_net import crop_input, crop_window, cut_crop
 from workers.training.coarse_masks import simulate_coarse
 from workers.training.rendered_scenes import RenderedBank
@@ -81,20 +82,31 @@ def _loss(model, batch):
     return masknet_loss(model(x), y)
 
 
+def widen_start(model: MaskNet, narrow_weights: str, seed: int = 0) -> dict:
+    """Load into `model` the MaskNet checkpoint narrow_weights widened to model's width (every
+    other config field must be model's: warm_start checks the kind and the config and loads it).
+    Returns warm_start's record of the checkpoint for the new one's meta, with the width it had."""
+    from workers.nets.weights import load_checkpoint
+
+    _, meta = load_checkpoint(narrow_weights, tensors=False)  # the header alone: the width to load it at
+    narrow = MaskNet(replace(model.config, width=int(meta.get("config", {}).get("width", model.config.width))))
+    record = warm_start(narrow, narrow_weights, "masknet", narrow.config)
+    model.load_state_dict(widen(narrow, model.config.width, seed).state_dict())
+    return {**record, "widened_from": narrow.config.width}
+
+
 def train_mask_refiner(catalog, out: Path, sprite_dir: Path, params: TrainParams = TrainParams(),
                        data: RefinerData = RefinerData(), sprite_params: SpriteParams = SpriteParams(),
                        net: MaskNetConfig = MaskNetConfig(), resume: bool = True, init_weights: str | None = None,
                        progress: bool = True, widen_from: str | None = None) -> Path:
     """widen_from: a narrower MaskNet checkpoint to start from, widened to net.width with its
-    outputs unchanged (workers/nets/masknet_widen.py); exclusive with init_weights."""
+    outputs unchanged (widen_start); exclusive with init_weights."""
     if widen_from and init_weights:
         raise ValueError("give widen_from or init_weights, not both: the widened checkpoint is the start")
     sprites, categories = sprite_run(catalog, sprite_dir, sprite_params, params, progress)
     model = MaskNet(net)
     init = warm_start(model, init_weights, "masknet", net) if init_weights else None
     if widen_from:
-        from workers.nets.masknet_widen import widen_start
-
         init = widen_start(model, widen_from, params.seed)
     ds = MaskCropDataset(sprites, categories, (data, net), params.seed, params.steps * params.batch)
     meta = {"kind": "masknet", "config": net.to_dict(), "data": asdict(data), "sprites": asdict(sprite_params),
